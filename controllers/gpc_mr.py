@@ -66,7 +66,6 @@ f, composed at design time into one matrix.
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -75,7 +74,7 @@ from typing import Any
 import numpy as np
 
 from controllers import poly
-from controllers.qp import Limits, MpcQp, QpStatus
+from controllers.qp import AffineQp, Limits, MpcQp
 
 Array = np.ndarray
 Element = tuple[Sequence[float] | Array, Sequence[float] | Array, int]
@@ -615,7 +614,8 @@ class GpcMrQp(_Observer):
     clipped unconstrained move) and the solver's ``qp_iter`` and ``qp_exitflag``.
 
     One product of a fixed matrix with z gives s_k, h, every bound of the QP, the
-    unconstrained move and e_k; DAQP then reads h and the bounds where they lie.
+    unconstrained move and e_k (``qp.AffineQp``); DAQP then reads h and the bounds where
+    they lie.
     """
 
     def __init__(
@@ -629,8 +629,11 @@ class GpcMrQp(_Observer):
         warm_start: bool = True,
     ) -> None:
         super().__init__(d, ts)
-        if limits.m != d.m:
-            raise ValueError(f"the limits are for {limits.m} inputs, the model has {d.m}")
+        if limits.m != d.m or limits.n != 1:
+            raise ValueError(
+                f"the limits are for {limits.m} inputs and {limits.n} outputs, the model "
+                f"has {d.m} and 1"
+            )
         self.limits = limits
         self.qp = MpcQp(
             d.hess,
@@ -641,72 +644,49 @@ class GpcMrQp(_Observer):
             iter_limit=iter_limit,
             warm_start=warm_start,
         )
-        n, m, nv = d.n, d.m, d.m * d.control_horizon
+        n, m = d.n, d.m
         nz = n + m + 3
         up_z = np.zeros((m, nz))
         up_z[:, n : n + m] = np.eye(m)
         one_z = np.zeros(nz)
         one_z[-1] = 1.0
-        bu_z, bl_z = self.qp.affine_bounds(d.f_z, up_z, one_z)
-        nc = bu_z.shape[0]
-        blocks = [d.s_z, d.h_z, bu_z, bl_z, d.u_z, d.e_z[None, :]]
-        self._t = np.ascontiguousarray(np.vstack(blocks))
-        self._buf = np.zeros(self._t.shape[0])
-        edges = np.cumsum([0, n, nv, nc, nc, m, 1])
-        self._sl = [slice(int(a), int(b)) for a, b in itertools.pairwise(edges)]
-        # Views into the product's buffer, made once: s_k, h, upper, lower, unconstrained.
-        buf = self._buf
-        self._v_s, self._v_h, self._v_bu, self._v_bl, self._v_unc = (
-            buf[self._sl[k]] for k in range(5)
+        self._core = AffineQp(
+            self.qp,
+            state_z=d.s_z,
+            h_z=d.h_z,
+            free_z=d.f_z,
+            u_prev_z=up_z,
+            one_z=one_z,
+            unc_z=d.u_z,
+            extra_z=d.e_z[None, :],
         )
-        self._z_s = self._z[:n]
-        self._u: list[float] = [0.0] * m
-        self._status = QpStatus.OPTIMAL
-        self._iters = 0
-        self._flag = 0
-        self._plan: Array | None = None
         self._keys = ["u_c"] if m == 1 else [f"u_c_{j + 1}" for j in range(m)]
         self._unc_keys = ["u_unc"] if m == 1 else [f"u_unc_{j + 1}" for j in range(m)]
         self.reset(np.zeros(1), np.clip(np.zeros(m), limits.u_min, limits.u_max))
 
     def reset(self, y0: Array, u0: Array) -> None:
         _, u = self._reset_state(y0, u0)
-        self.qp.reset()
-        self._u = u.tolist()
-        self._buf[:] = 0.0
-        self._buf[self._sl[4]] = u
-        self._status = QpStatus.OPTIMAL
-        self._iters = 0
-        self._flag = 0
-        self._plan = None
+        self._core.reset(self._z[: self._n], u)
+
+    def state(self) -> Array:
+        return self._core.state.copy()
 
     def step(self, r: Array, y: Array, u_applied: Array) -> Array:
-        z = self._load(r, y, u_applied)
-        np.dot(self._t, z, out=self._buf)
-        self._z_s[:] = self._v_s
-        res = self.qp.solve_prepared(
-            self._v_h, self._v_bu, self._v_bl, u_applied.tolist(), self._v_unc
-        )
-        self._u = res.u
-        self._plan = res.plan
-        self._status = res.status
-        self._iters = res.iterations
-        self._flag = res.exitflag
-        return np.array(res.u)
+        core = self._core
+        z = core.z
+        z[self._iu : self._iy] = u_applied
+        z[self._iy : self._ir] = y
+        z[self._ir : self._ir + 1] = r
+        return np.array(core.step(u_applied.tolist()))
 
     def last_plan(self) -> tuple[Array | None, Array]:
         """(U of the last QP, or None on the fallback path; the free response F s_k)."""
-        plan = None if self._plan is None else self._plan.copy()
-        return plan, self.design.f @ self.state()
+        plan = self.qp.plan
+        return (None if plan is None else plan.copy()), self.design.f @ self.state()
 
     def snapshot(self) -> Mapping[str, float]:
-        snap = {k: float(v) for k, v in zip(self._keys, self._u, strict=True)}
-        for k, v in zip(self._unc_keys, self._v_unc.tolist(), strict=True):
-            snap[k] = v
-        snap["e"] = float(self._buf[-1])
-        snap["qp_status"] = float(self._status)
-        snap["qp_iter"] = float(self._iters)
-        snap["qp_exitflag"] = float(self._flag)
+        snap = self._core.snapshot(self._keys, self._unc_keys)
+        snap["e"] = float(self._core.extra[0])
         return snap
 
 

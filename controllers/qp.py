@@ -11,12 +11,14 @@ and the problem solved each tick is (the cost halved, which changes nothing)
     min_U  1/2 U' Hq U + h' U
     s.t.   u_min <= u_(k+j) <= u_max                         amplitude, j = 0 .. Nu-1
            -du_max <= u_(k+j) - u_(k+j-1) <= du_max            rate, u_(k-1) = u_applied
-           y_min <= G_i U + f_i <= y_max                       output, each predicted step i
+           y_min,o <= G_i U + f_i <= y_max,o                   output, each predicted step i
 
 with Hq and G fixed at design time and h, f (the free response) and u_(k-1) new each
-tick. The amplitude limits are DAQP's simple bounds; rate and output limits are general
-rows. Output rows whose G row is zero are left out: no future input moves them, so they
-could only make the problem infeasible.
+tick. With n outputs, G's and f's rows are the predicted steps stacked output by output
+([ŷ_1; ..; ŷ_n] at k+1, then at k+2, ..), so row i belongs to output o = i mod n. The
+amplitude limits are DAQP's simple bounds; rate and output limits are general rows.
+Output rows whose G row is zero are left out: no future input moves them, so they could
+only make the problem infeasible; so are the rows of an output without limits.
 
 What happens when the QP cannot be solved, in order:
 
@@ -44,6 +46,7 @@ times its own solves internally; that figure is not used).
 from __future__ import annotations
 
 import enum
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -73,7 +76,11 @@ class QpStatus(enum.IntEnum):
 
 
 def _per_channel(
-    value: float | Sequence[float] | Array | None, m: int, default: float, name: str
+    value: float | Sequence[float] | Array | None,
+    m: int,
+    default: float,
+    name: str,
+    channel: str = "input",
 ) -> Array:
     if value is None:
         return np.full(m, default)
@@ -81,7 +88,7 @@ def _per_channel(
     if arr.size == 1:
         arr = np.full(m, float(arr[0]))
     if arr.size != m:
-        raise ValueError(f"{name} needs 1 or {m} values (one per input), got {arr.size}")
+        raise ValueError(f"{name} needs 1 or {m} values (one per {channel}), got {arr.size}")
     if np.any(np.isnan(arr)):
         raise ValueError(f"{name} must not be NaN")
     return arr
@@ -89,7 +96,7 @@ def _per_channel(
 
 @dataclass(frozen=True)
 class Limits:
-    """Input amplitude and rate limits (one per input) and output limits (one output).
+    """Input amplitude and rate limits (one per input) and output limits (one per output).
 
     Every limit is optional: an infinite value means none. ``du_max`` is the largest
     change of an input from one sample to the next.
@@ -98,8 +105,8 @@ class Limits:
     u_min: Array
     u_max: Array
     du_max: Array
-    y_min: float
-    y_max: float
+    y_min: Array
+    y_max: Array
 
     @classmethod
     def of(
@@ -109,9 +116,11 @@ class Limits:
         u_min: float | Sequence[float] | Array | None = None,
         u_max: float | Sequence[float] | Array | None = None,
         du_max: float | Sequence[float] | Array | None = None,
-        y_min: float | None = None,
-        y_max: float | None = None,
+        y_min: float | Sequence[float] | Array | None = None,
+        y_max: float | Sequence[float] | Array | None = None,
+        n: int = 1,
     ) -> Limits:
+        """Limits for m inputs and n outputs; a scalar applies to every channel."""
         lo = _per_channel(u_min, m, -math.inf, "u_min")
         hi = _per_channel(u_max, m, math.inf, "u_max")
         du = _per_channel(du_max, m, math.inf, "du_max")
@@ -119,15 +128,19 @@ class Limits:
             raise ValueError("u_min must be below u_max for every input")
         if np.any(du <= 0):
             raise ValueError("du_max must be positive")
-        ylo = -math.inf if y_min is None else float(y_min)
-        yhi = math.inf if y_max is None else float(y_max)
-        if math.isnan(ylo) or math.isnan(yhi) or not ylo < yhi:
-            raise ValueError("y_min must be below y_max")
+        ylo = _per_channel(y_min, n, -math.inf, "y_min", "output")
+        yhi = _per_channel(y_max, n, math.inf, "y_max", "output")
+        if np.any(ylo >= yhi):
+            raise ValueError("y_min must be below y_max for every output")
         return cls(lo, hi, du, ylo, yhi)
 
     @property
     def m(self) -> int:
         return int(self.u_min.size)
+
+    @property
+    def n(self) -> int:
+        return int(self.y_min.size)
 
     @property
     def has_amplitude(self) -> bool:
@@ -139,7 +152,7 @@ class Limits:
 
     @property
     def has_output(self) -> bool:
-        return math.isfinite(self.y_min) or math.isfinite(self.y_max)
+        return bool(np.any(np.isfinite(self.y_min)) or np.any(np.isfinite(self.y_max)))
 
     def clip_move(self, u: Array, u_prev: Array) -> Array:
         """u clipped to the rate window around u_prev, then to [u_min, u_max] (a new array).
@@ -229,6 +242,10 @@ class MpcQp:
             raise ValueError(f"inconsistent QP sizes: hess {hess.shape}, g {g.shape}, m {m}")
         if limits.m != m:
             raise ValueError(f"the limits are for {limits.m} inputs, the QP for {m}")
+        if g.shape[0] % limits.n:
+            raise ValueError(
+                f"g has {g.shape[0]} rows, not a whole number of steps of {limits.n} outputs"
+            )
         try:
             np.linalg.cholesky(hess)
         except np.linalg.LinAlgError:
@@ -258,13 +275,18 @@ class MpcQp:
                     row[(j - 1) * m + i] = -1.0
                 rate_rows.append(row)
         self._n_rate = len(rate_rows)
-        # Output rows: the predicted steps some input move reaches.
+        # Output rows: the predicted steps some input move reaches, of limited outputs.
+        n_y = limits.n
+        out_of_row = np.arange(g.shape[0]) % n_y
+        limited = np.isfinite(limits.y_min) | np.isfinite(limits.y_max)
         if limits.has_output:
             scale = float(np.max(np.abs(g), initial=0.0))
             reach = np.max(np.abs(g), axis=1) > _ZERO_ROW * max(scale, 1e-300)
-            self._out_rows = np.flatnonzero(reach)
+            self._out_rows = np.flatnonzero(reach & limited[out_of_row])
         else:
             self._out_rows = np.zeros(0, dtype=int)
+        self._y_hi_rows = _finite_bound(limits.y_max[out_of_row[self._out_rows]])
+        self._y_lo_rows = _finite_bound(limits.y_min[out_of_row[self._out_rows]])
         self._g_out = np.ascontiguousarray(g[self._out_rows])
         self._n_out = int(self._out_rows.size)
         a_rows = [*rate_rows, *self._g_out]
@@ -282,12 +304,13 @@ class MpcQp:
         du_rows = np.tile(limits.du_max[self._rate_ch], self.nu)
         self._bu[self._r0 : self._o0] = du_rows
         self._bl[self._r0 : self._o0] = -du_rows
-        self._bu[self._o0 :] = _finite_bound(limits.y_max)
-        self._bl[self._o0 :] = _finite_bound(limits.y_min)
+        self._bu[self._o0 :] = self._y_hi_rows
+        self._bl[self._o0 :] = self._y_lo_rows
         self._const_bu = self._bu.copy()
         self._const_bl = self._bl.copy()
-        self._y_hi_finite = math.isfinite(limits.y_max)
-        self._y_lo_finite = math.isfinite(limits.y_min)
+        # Which output rows have an upper (lower) limit; the others keep DAQP's infinity.
+        self._y_hi_finite = self._y_hi_rows < _INF
+        self._y_lo_finite = self._y_lo_rows > -_INF
         rows_out = self._out_rows
         contiguous = bool(rows_out.size) and np.array_equal(
             rows_out, np.arange(rows_out[0], rows_out[0] + rows_out.size)
@@ -298,14 +321,17 @@ class MpcQp:
             else rows_out
         )
         # Which multipliers say that move 0 of input i sits on a limit: its amplitude
-        # bound's, as an index into lam[:m], and its move-0 rate row's, as an index into
-        # those rows (-1: no such limit).
-        self._active_idx = [
-            (i if self._ms else -1, self._rate_ch.index(i) if i in self._rate_ch else -1)
-            for i in range(m)
-        ]
-        self._m_amp = m if self._ms else 0
-        self._n_rate0 = len(self._rate_ch)
+        # bound's and its move-0 rate row's (DAQP's constraint order). ``_lam_take``
+        # gathers both for every input with one call, [amp_0, rate_0, amp_1, ..]; a limit
+        # an input does not have reads a placeholder that ``_chan`` marks as absent.
+        take: list[int] = []
+        self._chan: list[tuple[float, float, float, bool, bool]] = []
+        for i in range(m):
+            has_amp = bool(self._ms)
+            has_rate = i in self._rate_ch
+            take += [i if has_amp else 0, self._r0 + self._rate_ch.index(i) if has_rate else 0]
+            self._chan.append((self._lo[i], self._hi[i], self._du[i], has_amp, has_rate))
+        self._lam_take = np.array(take, dtype=np.intp)
         self._sense_hard = np.zeros(n_c, dtype=np.intc)
         self._sense_soft = np.zeros(n_c, dtype=np.intc)
         self._sense_soft[self._o0 :] = _SOFT
@@ -345,6 +371,15 @@ class MpcQp:
         )
         if flag < 0:
             raise ValueError(f"DAQP could not set up the QP (exit flag {flag})")
+        if np.any(sense & _SOFT):
+            # The soft rows' weight in the problem's own units (an output's), the same
+            # for every row. DAQP's rho_soft setting alone applies in its normalised
+            # form, where each row is scaled by its norm after the Hessian factor: rows
+            # that a nearly singular Hessian (lambda = 0) makes long would then be let
+            # off far more lightly than others, and the softened move can heat a
+            # chamber that is already above its limit.
+            rho = np.where(sense & _SOFT, self._rho_soft, 0.0)
+            model.soft_weights(rho_l=rho, rho_u=rho.copy())
         return model
 
     def reset(self) -> None:
@@ -355,6 +390,11 @@ class MpcQp:
         self._soft = self._model(self._sense_soft) if self._n_out else None
         self._cold_hard = False  # a fresh workspace is cold already
         self._cold_soft = False
+        # The last solve's outcome (see ``solve_fast``).
+        self.plan: Array | None = None
+        self.status = QpStatus.OPTIMAL
+        self.iterations = 0
+        self.exitflag = 0
 
     def affine_bounds(self, free_z: Array, u_prev_z: Array, one_z: Array) -> tuple[Array, Array]:
         """(upper, lower) as matrices of z, given the free response (rows of g), u_(k-1)
@@ -366,10 +406,8 @@ class MpcQp:
             bu[self._r0 + k] += u_prev_z[i]
             bl[self._r0 + k] += u_prev_z[i]
         f_out = np.asarray(free_z, dtype=float).reshape(-1, nz)[self._out_rows]
-        if self._y_hi_finite:
-            bu[self._o0 :] -= f_out
-        if self._y_lo_finite:
-            bl[self._o0 :] -= f_out
+        bu[self._o0 :][self._y_hi_finite] -= f_out[self._y_hi_finite]
+        bl[self._o0 :][self._y_lo_finite] -= f_out[self._y_lo_finite]
         return bu, bl
 
     def bounds(self, free: Array, u_prev: Sequence[float]) -> tuple[Array, Array]:
@@ -381,12 +419,12 @@ class MpcQp:
             bu[r0 + k] = u_prev[i] + d
             bl[r0 + k] = u_prev[i] - d
         if self._n_out:
+            # An infinite side stays at DAQP's infinity (1e30 less f is 1e30 in doubles
+            # for any f a model predicts).
             f = free[self._out_sel]
             o0 = self._o0
-            if self._y_hi_finite:
-                np.subtract(self.limits.y_max, f, out=bu[o0:])
-            if self._y_lo_finite:
-                np.subtract(self.limits.y_min, f, out=bl[o0:])
+            np.subtract(self._y_hi_rows, f, out=bu[o0:])
+            np.subtract(self._y_lo_rows, f, out=bl[o0:])
         return bu, bl
 
     def solve(self, h: Array, free: Array, u_prev: Array, fallback: Array) -> QpResult:
@@ -400,24 +438,51 @@ class MpcQp:
     ) -> QpResult:
         """``solve`` with the bounds already computed (contiguous float arrays, used by
         DAQP in place until the next call)."""
+        u = self.solve_fast(h, bu, bl, u_prev, fallback)
+        return QpResult(u, self.plan, self.status, self.iterations, self.exitflag)
+
+    def solve_fast(
+        self, h: Array, bu: Array, bl: Array, u_prev: list[float], fallback: Array
+    ) -> list[float]:
+        """``solve_prepared`` returning only the move; the plan, the path, the iterations
+        and DAQP's flag are left in ``plan``, ``status``, ``iterations`` and ``exitflag``.
+        (No result object is made: this runs every tick.)"""
         self._last = (h, bu, bl)
-        m = self.m
-        lo, hi, du = self._lo, self._hi, self._du
         hard = self._hard
         if hard is None:
             x = -(self._hinv @ h)
-            return QpResult(_finish(x[:m].tolist(), u_prev, lo, hi, du), x, QpStatus.OPTIMAL, 0, 0)
+            self.plan, self.status, self.iterations, self.exitflag = x, QpStatus.OPTIMAL, 0, 0
+            return _finish(x[: self.m].tolist(), u_prev, self._lo, self._hi, self._du)
         if self._cold_hard or not self.warm_start:
             hard.update(f=h, bupper=bu, blower=bl, sense=self._sense_hard.copy())
         else:
             hard.update(f=h, bupper=bu, blower=bl)
         x, _, flag, info = hard.solve()
-        iters = int(info["iterations"])
+        iters: int = info["iterations"]
         if flag == _EXIT_OPTIMAL:
             u = self._move(x, info["lam"], u_prev)
             if u is not None:
                 self._cold_hard = False
-                return QpResult(u, x, QpStatus.OPTIMAL, iters, flag)
+                self.plan, self.status, self.iterations, self.exitflag = (
+                    x,
+                    QpStatus.OPTIMAL,
+                    iters,
+                    flag,
+                )
+                return u
+        return self._retry(h, bu, bl, u_prev, fallback, iters, flag)
+
+    def _retry(
+        self,
+        h: Array,
+        bu: Array,
+        bl: Array,
+        u_prev: list[float],
+        fallback: Array,
+        iters: int,
+        flag: int,
+    ) -> list[float]:
+        """The hard QP failed: the softened one, then the clipped fallback."""
         self._cold_hard = True
         soft = self._soft
         if soft is not None:
@@ -431,28 +496,35 @@ class MpcQp:
                 u = self._move(x, info["lam"], u_prev)
                 if u is not None:
                     self._cold_soft = False
-                    return QpResult(u, x, QpStatus.SOFTENED, iters, flag)
+                    self.plan, self.status = x, QpStatus.SOFTENED
+                    self.iterations, self.exitflag = int(iters), int(flag)
+                    return u
             self._cold_soft = True
-        u = _finish(np.asarray(fallback, dtype=float).tolist(), u_prev, lo, hi, du)
-        return QpResult(u, None, QpStatus.FALLBACK, iters, int(flag))
+        self.plan, self.status = None, QpStatus.FALLBACK
+        self.iterations, self.exitflag = int(iters), int(flag)
+        return _finish(
+            np.asarray(fallback, dtype=float).tolist(), u_prev, self._lo, self._hi, self._du
+        )
 
     def _move(self, x: Array, lam: Array, u_prev: list[float]) -> list[float] | None:
         """Move 0 of a solution (None if not finite), put exactly on the limits its
         multipliers say are active, then clipped as ``_finish`` does (which removes DAQP's
         primal_tol). Plain floats, one pass: this runs every tick."""
         xs: list[float] = x[: self.m].tolist()
-        la: list[float] = lam[: self._m_amp].tolist()
-        lr: list[float] = lam[self._r0 : self._r0 + self._n_rate0].tolist()
+        lv: list[float] = lam.take(self._lam_take).tolist()
         out = []
-        for v, p, a_lo, a_hi, d, (ia, ir) in zip(
-            xs, u_prev, self._lo, self._hi, self._du, self._active_idx, strict=True
-        ):
-            if v - v != 0.0:  # inf or NaN
+        k = 0
+        for v, p, (a_lo, a_hi, d, has_amp, has_rate) in zip(xs, u_prev, self._chan, strict=True):
+            if v - v:  # inf or NaN (v - v is NaN, which is true)
                 return None
-            if ia >= 0 and la[ia] != 0.0:  # > 0: the upper bound is active
-                v = a_hi if la[ia] > 0.0 else a_lo
-            elif ir >= 0 and lr[ir] != 0.0:
-                v = p + d if lr[ir] > 0.0 else p - d
+            la = lv[k]
+            if has_amp and la:  # > 0: the upper bound is active
+                v = a_hi if la > 0.0 else a_lo
+            else:
+                lr = lv[k + 1]
+                if has_rate and lr:
+                    v = p + d if lr > 0.0 else p - d
+            k += 2
             if v < p - d:
                 v = p - d
             elif v > p + d:
@@ -477,7 +549,126 @@ class MpcQp:
         if not self._n_out:
             return 0.0
         y = self._g_out @ x + free[self._out_sel]
-        return float(max(np.max(y - self.limits.y_max), np.max(self.limits.y_min - y), 0.0))
+        over = np.where(self._y_hi_finite, y - self._y_hi_rows, 0.0)
+        under = np.where(self._y_lo_finite, self._y_lo_rows - y, 0.0)
+        return float(max(np.max(over), np.max(under), 0.0))
 
 
-__all__ = ["Limits", "MpcQp", "QpResult", "QpStatus"]
+class AffineQp:
+    """A constrained predictive controller's tick: one matrix-vector product, one QP.
+
+    Everything a tick needs is an affine map of one vector z that the controller fills:
+    z = [carried state (ns); the tick's inputs (applied input, measurement, reference,
+    ...); 1]. The maps are stacked at design time, z's own successor first,
+
+        [z_next; h; upper bounds; lower bounds; unconstrained move; extra rows] = T z,
+
+    where z_next is the new carried state followed by zeros for the inputs and the 1
+    again (``state_z`` gives the state rows, ``one_z`` the constant's). The product is
+    written into the other of two buffers, which then holds both this tick's results
+    (DAQP reads h and the bounds where they lie) and the next tick's z: nothing is copied.
+    ``extra_z`` rows are for telemetry (a prediction, an innovation).
+    """
+
+    def __init__(
+        self,
+        qp: MpcQp,
+        *,
+        state_z: Array,
+        h_z: Array,
+        free_z: Array,
+        u_prev_z: Array,
+        one_z: Array,
+        unc_z: Array,
+        extra_z: Array,
+    ) -> None:
+        nz = one_z.size
+        ns = state_z.shape[0]
+        i1 = int(np.flatnonzero(one_z)[0])
+        if one_z[i1] != 1.0 or np.count_nonzero(one_z) != 1:
+            raise ValueError("one_z must pick the constant entry of z")
+        next_z = np.zeros((nz, nz))
+        next_z[:ns] = state_z
+        next_z[i1, i1] = 1.0
+        bu_z, bl_z = qp.affine_bounds(free_z, u_prev_z, one_z)
+        blocks = [next_z, h_z, bu_z, bl_z, unc_z, extra_z]
+        self.qp = qp
+        self._t = np.ascontiguousarray(np.vstack(blocks))
+        edges = np.cumsum([0] + [b.shape[0] for b in blocks])
+        self._bufs = (np.zeros(self._t.shape[0]), np.zeros(self._t.shape[0]))
+        # Per buffer: views of z, its state, h, the bounds, the unconstrained move, extras.
+        self._views = tuple(
+            (buf[:nz], buf[:ns], *(buf[int(a) : int(b)] for a, b in itertools.pairwise(edges[1:])))
+            for buf in self._bufs
+        )
+        self._i1 = i1
+        self._cur = 0
+        self.u: list[float] = []
+
+    # The views of the current buffer: this tick's z (to fill), then what the last
+    # step computed.
+    @property
+    def z(self) -> Array:
+        return self._views[self._cur][0]
+
+    @property
+    def state(self) -> Array:
+        return self._views[self._cur][1]
+
+    @property
+    def h(self) -> Array:
+        return self._views[self._cur][2]
+
+    @property
+    def unc(self) -> Array:
+        return self._views[self._cur][5]
+
+    @property
+    def extra(self) -> Array:
+        return self._views[self._cur][6]
+
+    def last_z(self) -> Array:
+        """The z of the last step (a view, valid until the next step)."""
+        return self._views[1 - self._cur][0]
+
+    @property
+    def result(self) -> QpResult:
+        """The last step's move, plan, path, iterations and DAQP flag."""
+        q = self.qp
+        return QpResult(list(self.u), q.plan, q.status, q.iterations, q.exitflag)
+
+    def reset(self, state: Array, u0: Array) -> None:
+        """Fresh workspaces, z at the given carried state, the unconstrained move at u0."""
+        self.qp.reset()
+        for buf in self._bufs:
+            buf[:] = 0.0
+            buf[self._i1] = 1.0
+        self._cur = 0
+        self.state[:] = state
+        self.unc[:] = u0
+        self.u = np.asarray(u0, dtype=float).tolist()
+
+    def step(self, u_prev: list[float]) -> list[float]:
+        """The move for the z the caller has filled (``self.z``); afterwards the views
+        show this tick's results and the next tick's z."""
+        cur = self._cur
+        nxt = 1 - cur
+        np.dot(self._t, self._views[cur][0], out=self._bufs[nxt])
+        self._cur = nxt
+        v = self._views[nxt]
+        u = self.qp.solve_fast(v[2], v[3], v[4], u_prev, v[5])
+        self.u = u
+        return u
+
+    def snapshot(self, u_keys: Sequence[str], unc_keys: Sequence[str]) -> dict[str, float]:
+        """The move as ``u_keys``, the unconstrained move as ``unc_keys``, and the path."""
+        q = self.qp
+        snap = {k: float(v) for k, v in zip(u_keys, self.u, strict=True)}
+        snap.update(zip(unc_keys, self.unc.tolist(), strict=True))
+        snap["qp_status"] = float(q.status)
+        snap["qp_iter"] = float(q.iterations)
+        snap["qp_exitflag"] = float(q.exitflag)
+        return snap
+
+
+__all__ = ["AffineQp", "Limits", "MpcQp", "QpResult", "QpStatus"]

@@ -46,21 +46,22 @@ def inequalities(lim: Limits, g: Array, free: Array, u_prev: Array, nv: int) -> 
             d[k - m] = -1.0
         pair(d, before + lim.du_max[i], before - lim.du_max[i])
     for gi, fi in zip(g, free, strict=True):
-        pair(gi, lim.y_max - fi, lim.y_min - fi)
+        pair(gi, float(lim.y_max[0]) - fi, float(lim.y_min[0]) - fi)
     return np.array(rows), np.array(rhs)
 
 
-def reference(hess: Array, h: Array, a: Array, b: Array) -> Array | None:
+def reference(hess: Array, h: Array, a: Array, b: Array, paired: bool = True) -> Array | None:
     """min 1/2 x'Hx + h'x s.t. a x <= b by enumerating working sets (small problems only).
 
     A strictly convex QP's minimiser is the equality-constrained minimiser of its active
-    set: the best feasible one over every set of at most n rows.
+    set: the best feasible one over every set of at most n rows. ``paired``: rows 2l and
+    2l + 1 are the two sides of one limit, never active together.
     """
     nv = hess.shape[0]
     best, best_val = None, math.inf
     for size in range(nv + 1):
         for active in itertools.combinations(range(len(b)), size):
-            if len({i // 2 for i in active}) < size:
+            if paired and len({i // 2 for i in active}) < size:
                 continue  # both sides of one limit: never active together
             aa = a[list(active)]
             kkt = np.block([[hess, aa.T], [aa, np.zeros((size, size))]])
@@ -231,3 +232,65 @@ def test_rejects_a_hessian_that_is_not_positive_definite() -> None:
         MpcQp(np.zeros((2, 2)), np.ones((1, 2)), 2, Limits.of(2))
     with pytest.raises(ValueError, match="inconsistent"):
         MpcQp(np.eye(3), np.ones((1, 3)), 2, Limits.of(2))
+
+
+def test_softened_rows_are_weighed_alike_in_the_problems_units() -> None:
+    # Output limits that contradict each other (the rows of g span the plane positively,
+    # so y <= -1 on all three is impossible), on a badly scaled Hessian. The softened QP
+    # must be min 1/2 x'Hx + h'x + Σ s_i² / (2 rho) with y_i <= y_max + s_i, the same
+    # weight for every row in the output's units; DAQP's rho_soft alone weighs each row
+    # by its norm after the Hessian factor, which is another problem.
+    import daqp
+
+    rho = 1e-2
+    g = np.array([[1.0, 0.3], [-1.0, 0.2], [0.2, -1.0]])
+    hess = np.diag([1e-4, 1.0])
+    h = np.array([0.3, -0.4])
+    qp = MpcQp(hess, g, 1, Limits.of(1, y_max=-1.0), rho_soft=rho)
+    res = qp.solve(h, np.zeros(3), np.zeros(1), np.zeros(1))
+    assert res.status is QpStatus.SOFTENED and res.plan is not None
+
+    # The reference over [x; s]: y_i - s_i <= -1, s >= 0.
+    nv, ny = 2, 3
+    big_h = np.block([[hess, np.zeros((nv, ny))], [np.zeros((ny, nv)), np.eye(ny) / rho]])
+    big_f = np.concatenate([h, np.zeros(ny)])
+    rows = [np.concatenate([g[i], -np.eye(ny)[i]]) for i in range(ny)]
+    rows += [np.concatenate([np.zeros(nv), -np.eye(ny)[i]]) for i in range(ny)]
+    rhs = [-1.0] * ny + [0.0] * ny
+    ref = reference(big_h, big_f, np.array(rows), np.array(rhs), paired=False)
+    assert ref is not None
+    np.testing.assert_allclose(res.plan, ref[:nv], atol=1e-9)
+
+    # The premise: DAQP's default (normalised) weighting gives another answer.
+    x, _, flag, _ = daqp.solve(
+        hess,
+        h,
+        g,
+        np.full(3, -1.0),
+        np.full(3, -1e30),
+        np.full(3, 8, dtype=np.intc),
+        eps_prox=0.0,
+        rho_soft=rho,
+    )
+    assert flag == 2 and np.max(np.abs(x - ref[:nv])) > 1e-2, (x, ref[:nv])
+
+
+def test_output_limits_apply_output_by_output() -> None:
+    # Two outputs, their predicted steps interleaved ([y1; y2] at k+1, then at k+2):
+    # row i belongs to output i mod 2, so y_max = [inf, 0.5] limits the odd rows only.
+    rng = np.random.default_rng(13)
+    hess, g = random_problem(rng, m=2, nu=2, ny=6)
+    lim = Limits.of(2, n=2, y_max=[np.inf, 0.5])
+    assert lim.n == 2 and lim.has_output
+    qp = MpcQp(hess, g, 2, lim)
+    np.testing.assert_array_equal(qp.output_rows, [1, 3, 5])
+    h = -10.0 * (g.T @ np.ones(6))  # pulls every output up
+    res = qp.solve(h, np.zeros(6), np.zeros(2), np.zeros(2))
+    assert res.status is QpStatus.OPTIMAL and res.plan is not None
+    y = g @ res.plan
+    assert np.all(y[1::2] <= 0.5 + 1e-6)
+    assert np.max(y[0::2]) > 0.5  # the other output is free to go past it
+    with pytest.raises(ValueError, match="whole number of steps"):
+        MpcQp(hess, g[:5], 2, lim)
+    with pytest.raises(ValueError, match="below y_max for every output"):
+        Limits.of(2, n=2, y_min=[0.0, 1.0], y_max=[1.0, 1.0])
