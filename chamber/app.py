@@ -190,18 +190,11 @@ def _make_gpc(
     g = model.element()
     nu = 1 if s.control_horizon is None else s.control_horizon
     lam = 0.0 if s.lambda_ is None else s.lambda_
-    if any(v is not None for v in (s.u_min, s.u_max, s.du_max, s.y_min, s.y_max)):
-        # CONTRACT.md §2: limits turn on the constrained form, a QP each tick (qp.py).
+    limits = _qp_limits(s, model, u_min, u_max)
+    if limits is not None:
         qd = gpc_mr.design_gpc((g.num, g.den, g.delay), s.horizon, nu, lam=lam)
-        limits = Limits.of(
-            1,
-            u_min=u_min,
-            u_max=u_max,
-            du_max=s.du_max,
-            y_min=_one_output_limit(s.y_min),
-            y_max=_one_output_limit(s.y_max),
-        )
-        return gpc_mr.GpcMrQp(qd, ts, limits), dict(qd.as_dict(), type="gpc", constrained=True)
+        info = dict(qd.as_dict(), type="gpc", constrained=True, constraints=_described(limits))
+        return gpc_mr.GpcMrQp(qd, ts, limits), info
     d = gpc.design(g.num, g.den, g.delay, horizon=s.horizon, control_horizon=nu, lam=lam)
     return gpc.Gpc(d, ts, float(u_min[0]), float(u_max[0])), d.as_dict()
 
@@ -222,11 +215,49 @@ def _make_gpc_dtc(
         keep_pole_radius=1.0 if s.keep_pole_radius is None else s.keep_pole_radius,
         keep_poles=None if s.keep_poles is None else s.keep(),
     )
-    return gpc_dtc.GpcDtc(d, ts, u_min, u_max), d.as_dict()
+    limits = _qp_limits(s, model, u_min, u_max)
+    if limits is None:
+        return gpc_dtc.GpcDtc(d, ts, u_min, u_max), d.as_dict()
+    info = dict(d.as_dict(), constrained=True, constraints=_described(limits))
+    return gpc_dtc.GpcDtcQp(d, ts, limits), info
 
 
-def _one_output_limit(value: float | list[float] | None) -> float | None:
-    return float(value[0]) if isinstance(value, list) else value
+def _qp_limits(
+    s: ControllerSection, model: lti.DiscreteModel, u_min: Array, u_max: Array
+) -> Limits | None:
+    """The constrained form's limits, or None when no limit is given (CONTRACT.md §2:
+    any of u_min, u_max, du_max, y_min, y_max turns the QP on)."""
+    if all(v is None for v in (s.u_min, s.u_max, s.du_max, s.y_min, s.y_max)):
+        return None
+    n = model.n_outputs
+    for key in ("y_min", "y_max"):
+        v = getattr(s, key)
+        if isinstance(v, list) and len(v) not in (1, n):
+            raise ValueError(f"{key} needs 1 or {n} values (one per output), got {len(v)}")
+    return Limits.of(
+        model.n_inputs,
+        u_min=u_min,
+        u_max=u_max,
+        du_max=s.du_max,
+        y_min=s.y_min,
+        y_max=s.y_max,
+        n=n,
+    )
+
+
+def _described(limits: Limits) -> dict[str, list[float | None]]:
+    """The limits for ``design --json``: one entry per channel, null where none."""
+
+    def finite(a: Array) -> list[float | None]:
+        return [float(x) if math.isfinite(x) else None for x in np.atleast_1d(a)]
+
+    return {
+        "u_min": finite(limits.u_min),
+        "u_max": finite(limits.u_max),
+        "du_max": finite(limits.du_max),
+        "y_min": finite(limits.y_min),
+        "y_max": finite(limits.y_max),
+    }
 
 
 def _make_gpc_mr(
@@ -250,28 +281,11 @@ def _make_gpc_mr(
         u2_ref=0.0 if s.u2_ref is None else s.u2_ref,
     )
     info = d.as_dict()
-    if all(v is None for v in (s.u_min, s.u_max, s.du_max, s.y_min, s.y_max)):
+    limits = _qp_limits(s, model, u_min, u_max)
+    if limits is None:
         # CONTRACT.md §2: no limits, the saturation-aware unconstrained law (6.25).
         return gpc_mr.GpcMr(d, ts, u_min, u_max), info
-    limits = Limits.of(
-        m,
-        u_min=u_min,
-        u_max=u_max,
-        du_max=s.du_max,
-        y_min=_one_output_limit(s.y_min),
-        y_max=_one_output_limit(s.y_max),
-    )
-
-    def finite(a: Array | float) -> list[float | None]:
-        return [float(x) if math.isfinite(x) else None for x in np.atleast_1d(a)]
-
-    info["constraints"] = {
-        "u_min": finite(limits.u_min),
-        "u_max": finite(limits.u_max),
-        "du_max": finite(limits.du_max),
-        "y_min": finite(limits.y_min)[0],
-        "y_max": finite(limits.y_max)[0],
-    }
+    info["constraints"] = _described(limits)
     return gpc_mr.GpcMrQp(d, ts, limits), info
 
 

@@ -221,7 +221,7 @@ class ControllerSection(_Strict):
     u2_ref: Num | None = None  # gpc-mr: u2's steady-state target (default 0)
     # The QP form (controllers/qp.py): any of these or of u_min/u_max turns it on
     du_max: Limit | None = None  # largest change of an input from one sample to the next
-    y_min: Limit | None = None  # output limits over the prediction window
+    y_min: Limit | None = None  # output limits over the prediction window (one per output)
     y_max: Limit | None = None
 
     @field_validator("type")
@@ -256,9 +256,9 @@ class ControllerSection(_Strict):
             "beta": ("gpc-dtc",),
             "keep_pole_radius": ("gpc-dtc",),
             "keep_poles": ("sdtc", "gpc-dtc"),
-            "du_max": ("gpc", "gpc-mr"),
-            "y_min": ("gpc", "gpc-mr"),
-            "y_max": ("gpc", "gpc-mr"),
+            "du_max": ("gpc", "gpc-dtc", "gpc-mr"),
+            "y_min": ("gpc", "gpc-dtc", "gpc-mr"),
+            "y_max": ("gpc", "gpc-dtc", "gpc-mr"),
         }
         for key, kinds in shared.items():
             if self.type not in kinds and getattr(self, key) is not None:
@@ -337,18 +337,34 @@ def _check_gpc_mr(s: ControllerSection) -> None:
         raise ValueError("r1 must be a finite number >= 0")
     if s.u2_ref is not None:
         _finite(s.u2_ref)
-    du = s.du_max if isinstance(s.du_max, list) else [] if s.du_max is None else [s.du_max]
-    if any(not (x > 0) for x in du):
+    _check_qp_limits(s, one_output=True)
+
+
+def _values(v: float | list[float] | None) -> list[float]:
+    return [] if v is None else v if isinstance(v, list) else [v]
+
+
+def _check_qp_limits(s: ControllerSection, *, one_output: bool) -> None:
+    """du_max, y_min and y_max (CONTRACT.md §2); per-output counts of a MIMO model are
+    checked against the model in build()."""
+    if any(not (x > 0) for x in _values(s.du_max)):
         raise ValueError("du_max must be positive (a change per sample)")
-    for key in ("y_min", "y_max"):
-        v = getattr(s, key)
-        if isinstance(v, list) and len(v) != 1:
-            raise ValueError(f"{key} needs one value per output (gpc-mr has one), got {len(v)}")
-    lo, hi = s.y_min, s.y_max
-    lo = lo[0] if isinstance(lo, list) else lo
-    hi = hi[0] if isinstance(hi, list) else hi
-    if lo is not None and hi is not None and not lo < hi:
-        raise ValueError("y_min must be below y_max")
+    lo, hi = _values(s.y_min), _values(s.y_max)
+    if one_output:
+        for key, v in (("y_min", lo), ("y_max", hi)):
+            if len(v) > 1:
+                raise ValueError(
+                    f"{key} needs one value per output ({s.type} has one), got {len(v)}"
+                )
+    if lo and hi:
+        if len(lo) != len(hi) and 1 not in (len(lo), len(hi)):
+            raise ValueError(
+                f"y_min and y_max need as many values (or one), got {len(lo)} and {len(hi)}"
+            )
+        n = max(len(lo), len(hi))
+        lo, hi = (lo * n if len(lo) == 1 else lo), (hi * n if len(hi) == 1 else hi)
+        if any(not a < b for a, b in zip(lo, hi, strict=True)):
+            raise ValueError("y_min must be below y_max for every output")
 
 
 def _check_predictive(s: ControllerSection) -> None:
@@ -380,6 +396,7 @@ def _check_predictive(s: ControllerSection) -> None:
     lams = s.lambda_ if isinstance(s.lambda_, list) else [s.lambda_ or 0.0]
     if any(not (math.isfinite(x) and x >= 0) for x in lams):
         raise ValueError("lambda must be finite and >= 0")
+    _check_qp_limits(s, one_output=s.type == "gpc")
 
 
 class NoiseSection(_Strict):

@@ -30,6 +30,18 @@ applied input a, and there is no integrator on the request:
 so a saturated actuator leaves the observer consistent with the plant and nothing winds
 up. The three lines are one precomputed matrix-vector product per tick.
 
+Constrained form (§6.4.5 applied to (5.7), ``GpcDtcQp``): with amplitude, rate or output
+limits, the cost (5.7) is minimised under them each tick instead of using (5.11). The
+QP's variables are the positional moves U = [u_k; ..; u_(k+Nu-1)] (controllers/qp.py),
+ΔU = M U - E0 a_(k-1) (M the block difference matrix, E0 = [I 0 ..]'), so
+    Y = G M U + f,   f = F̄ x̄_k - G E0 a_(k-1)
+    J/2 = 1/2 U' Hq U + h' U + const,   Hq = (G M)' Ψ (G M) + M' Λ M
+    h = (G M)' Ψ (f - W) - M' Λ E0 a_(k-1)
+with x̄_k the saturation-aware observer's (driven by the applied input a, as above); the
+unconstrained minimiser's first move is a_(k-1) + Δu_k of (5.11), and the QP falls back
+to it, clipped, when neither the hard nor the softened problem can be solved. Output
+limits hold per output over every predicted step 1..N some move reaches.
+
 Equivalent DTC for analysis (5.24)-(5.26), nominal case:
     Y(z) = H_r(z) K_r R(z) + [I - H_r(z) V(z)] P(z) Q(z)                             (5.24)
     H_r(z) = H (zI - A + B K_F)^-1 B                                                  (5.25)
@@ -46,6 +58,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from controllers import carima, poly
+from controllers.qp import AffineQp, Limits, MpcQp
 
 Array = np.ndarray
 
@@ -518,12 +531,164 @@ class GpcDtc:
         return out
 
 
+# ------------------------------------------------------------- constrained form (QP)
+
+
+@dataclass(frozen=True)
+class QpForm:
+    """The GPC-DTC's cost (5.7) as the positional QP of controllers/qp.py, and the tick as
+    affine maps of z = [x̄_(k-1) (nx); a_(k-2) (m); a_(k-1) (m); y_k (n); r_k (n); 1]."""
+
+    hess: Array  # Hq (m Nu square)
+    g: Array  # G M: the dynamic matrix of the positional moves (N n x m Nu)
+    state_z: Array  # the carried state [x̄_k; a_(k-1)] (nx + m rows)
+    h_z: Array  # h
+    f_z: Array  # f, the free response of the positional moves (N n rows)
+    u_prev_z: Array  # a_(k-1)
+    one_z: Array
+    unc_z: Array  # the unconstrained first move a_(k-1) + Δu_k of (5.11)
+    pred_z: Array  # ŷ_i(k + d_i | k), as GpcDtc reports it
+
+
+def qp_form(d: GpcDtcDesign) -> QpForm:
+    """``QpForm`` of a design (see the module docstring's constrained form)."""
+    mdl = d.model
+    n, m, nx, nu, big_n = d.n, d.m, mdl.nx, d.control_horizon, d.horizon
+    nz = nx + 2 * m + 2 * n + 1
+    i_a2, i_a1, i_y, i_r, i_1 = nx, nx + m, nx + 2 * m, nx + 2 * m + n, nz - 1
+    pick = np.eye(nz)
+    a2_z, a1_z = pick[i_a2:i_a1], pick[i_a1:i_y]
+    y_z, r_z, one_z = pick[i_y:i_r], pick[i_r:i_1], pick[i_1]
+    # x_k = x̄_(k-1) + B (a_(k-1) - a_(k-2));  x̄_k = (A - D H) x_k + D y_k.
+    x_z = pick[:nx] + mdl.b @ (a1_z - a2_z)
+    xbar_z = (mdl.a - d.d_obs @ mdl.h) @ x_z + d.d_obs @ y_z
+
+    pred = carima.prediction_matrices(mdl.a, mdl.b, mdl.h, big_n, nu)
+    md = np.eye(m * nu) - np.eye(m * nu, k=-m)
+    e0 = np.zeros((m * nu, m))
+    e0[:m] = np.eye(m)
+    g_pos = pred.g @ md
+    lam = np.diag(np.tile(d.lam, nu))
+    f_z = pred.f_bar @ xbar_z - pred.g @ e0 @ a1_z
+    w_z = np.tile(r_z, (big_n, 1))  # W = 1 ⊗ r_k: output i's rows hold r_i
+    gp = g_pos.T * d.psi
+    hess = gp @ g_pos + md.T @ lam @ md
+    hess = 0.5 * (hess + hess.T)
+    h_z = gp @ (f_z - w_z) - md.T @ lam @ e0 @ a1_z
+    unc_z = -np.linalg.solve(hess, h_z)[:m]
+    pred_z = d.pred_rows @ xbar_z + np.diag(d.pred_from_y) @ y_z
+    return QpForm(
+        hess=hess,
+        g=g_pos,
+        state_z=np.vstack([xbar_z, a1_z]),
+        h_z=h_z,
+        f_z=f_z,
+        u_prev_z=a1_z,
+        one_z=one_z,
+        unc_z=unc_z,
+        pred_z=pred_z,
+    )
+
+
+class GpcDtcQp:
+    """The constrained GPC-DTC: the QP of (5.7) under ``limits`` each tick (see the module
+    docstring); 1-D arrays of n and m values.
+
+    The output is the QP's first move (``u_c_j`` in the snapshot: it lies within the
+    limits already), beside the unconstrained law's ``u_unc_j``, the predictions
+    ``y_pred_i``, the path ``qp_status`` (0 optimal, 1 output limits softened, 2 fallback:
+    the clipped unconstrained move), ``qp_iter`` and ``qp_exitflag``. The observer is
+    driven by ``u_applied``, as in the saturation-aware law.
+    """
+
+    def __init__(
+        self,
+        d: GpcDtcDesign,
+        ts: float,
+        limits: Limits,
+        *,
+        rho_soft: float = 1e-6,
+        iter_limit: int = 1000,
+        warm_start: bool = True,
+    ) -> None:
+        if not ts > 0:
+            raise ValueError("the sample time must be positive")
+        if limits.m != d.m or limits.n != d.n:
+            raise ValueError(
+                f"the limits are for {limits.m} inputs and {limits.n} outputs, the model "
+                f"has {d.m} and {d.n}"
+            )
+        self.ts = float(ts)
+        self.design = d
+        self.limits = limits
+        self.n, self.m = d.n, d.m
+        form = qp_form(d)
+        self.form = form
+        self.qp = MpcQp(
+            form.hess,
+            form.g,
+            d.m,
+            limits,
+            rho_soft=rho_soft,
+            iter_limit=iter_limit,
+            warm_start=warm_start,
+        )
+        self._core = AffineQp(
+            self.qp,
+            state_z=form.state_z,
+            h_z=form.h_z,
+            free_z=form.f_z,
+            u_prev_z=form.u_prev_z,
+            one_z=form.one_z,
+            unc_z=form.unc_z,
+            extra_z=form.pred_z,
+        )
+        nx, m, n = d.model.nx, d.m, d.n
+        self._nx = nx
+        self._ia1, self._iy, self._ir = nx + m, nx + 2 * m, nx + 2 * m + n
+        self._u_keys = ["u_c"] if m == 1 else [f"u_c_{j + 1}" for j in range(m)]
+        self._unc_keys = ["u_unc"] if m == 1 else [f"u_unc_{j + 1}" for j in range(m)]
+        self._pred_keys = ["y_pred"] if n == 1 else [f"y_pred_{i + 1}" for i in range(n)]
+        self.reset(np.zeros(n), np.clip(np.zeros(m), limits.u_min, limits.u_max))
+
+    def reset(self, y0: Array, u0: Array) -> None:
+        """At rest at (y0, u0): the observer at the model's steady state for y0."""
+        y = np.asarray(y0, dtype=float).reshape(-1)
+        u = np.asarray(u0, dtype=float).reshape(-1)
+        if y.size != self.n or u.size != self.m:
+            raise ValueError(f"reset needs {self.n} outputs and {self.m} inputs")
+        self._core.reset(np.concatenate([self.design.model.steady_state(y), u]), u)
+        self._core.extra[:] = y
+
+    def step(self, r: Array, y: Array, u_applied: Array) -> Array:
+        core = self._core
+        z = core.z
+        z[self._ia1 : self._iy] = u_applied
+        z[self._iy : self._ir] = y
+        z[self._ir : -1] = r
+        return np.array(core.step(np.asarray(u_applied, dtype=float).tolist()))
+
+    def last_plan(self) -> tuple[Array | None, Array]:
+        """(U of the last QP, or None on the fallback path; its free response f)."""
+        plan = self.qp.plan
+        f = self.form.f_z @ self._core.last_z()
+        return (None if plan is None else plan.copy()), f
+
+    def snapshot(self) -> Mapping[str, float]:
+        snap = self._core.snapshot(self._u_keys, self._unc_keys)
+        snap.update(zip(self._pred_keys, self._core.extra.tolist(), strict=True))
+        return snap
+
+
 __all__ = [
     "GpcDtc",
     "GpcDtcDesign",
+    "GpcDtcQp",
+    "QpForm",
     "TfMatrix",
     "design",
     "gains",
+    "qp_form",
     "robustness_filter",
     "setpoint_response",
 ]

@@ -279,6 +279,28 @@ CASES = [
         (0.0, 20.7),
     ),
     Case(
+        "gpc-dtc-qp-chamber-5.39",
+        lambda: gpc_dtc.GpcDtcQp(
+            GPC_DTC_538,
+            TS,
+            Limits.of(2, n=2, u_min=0.0, u_max=1.0, du_max=0.25, y_min=-50.0, y_max=[50.0, 60.0]),
+        ),
+        CHAMBER_538,
+        (0.0, 0.0),
+        (1.0, 1.0),
+        (0.0, 20.7),
+        plans_within_limits=True,
+    ),
+    Case(
+        "gpc-dtc-qp-example-3",
+        lambda: gpc_dtc.GpcDtcQp(GPC_DTC_EX3, TS, Limits.of(1, u_min=-1.0, u_max=1.0)),
+        EXAMPLE_3,
+        (-1.0,),
+        (1.0,),
+        (0.0,),
+        plans_within_limits=True,
+    ),
+    Case(
         "gpc-dtc-example-3",
         lambda: gpc_dtc.GpcDtc(GPC_DTC_EX3, TS, -1.0, 1.0),
         EXAMPLE_3,

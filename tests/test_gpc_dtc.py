@@ -32,6 +32,7 @@ from __future__ import annotations
 import json
 from collections.abc import Sequence
 from decimal import Decimal
+from typing import Any
 
 import numpy as np
 import pytest
@@ -39,6 +40,7 @@ import scipy.signal as sig
 
 from controllers import carima, gpc, gpc_dtc, poly
 from controllers.base import Controller
+from controllers.qp import Limits, QpStatus
 from sim_plant import lti
 from sim_plant.plant import DelayedLinearPlant
 
@@ -668,3 +670,176 @@ def test_rejects_what_it_cannot_control() -> None:
         design(CHAMBER, horizon=[6, 10], beta=[0.5, 0.5], lam=[1.0, -1.0])
     with pytest.raises(ValueError, match="horizon"):
         design(CHAMBER, horizon=[6], beta=[0.5, 0.5])
+
+
+# ------------------------------------------------- constrained form (§6.4.5 on (5.7))
+
+
+def _qp(d: gpc_dtc.GpcDtcDesign, **limits: Any) -> gpc_dtc.GpcDtcQp:
+    return gpc_dtc.GpcDtcQp(d, TS, Limits.of(d.m, n=d.n, **limits))
+
+
+def _chamber_steps(k_end: int) -> Array:
+    # Humidity +5 %RH at 2 min, temperature +3 °C at 100 min (deviations from rest).
+    return steps(k_end, [(10, 0, 5.0), (500, 1, 3.0)], 2)
+
+
+@pytest.mark.parametrize(
+    ("model", "tuning"),
+    [
+        (CHAMBER, dict(CHAMBER_TUNING)),
+        (CHAMBER, dict(CHAMBER_TUNING, control_horizon=3, lam=[0.5, 2.0])),
+        (SHELL, dict(SHELL_TUNING, control_horizon=2)),
+    ],
+    ids=["chamber", "chamber-nu3", "shell-2x3"],
+)
+def test_without_limits_the_qp_is_the_law_5_11(
+    model: lti.DiscreteModel, tuning: dict[str, Any]
+) -> None:
+    # The minimiser of (5.7) over the positional moves is the unconstrained law's move
+    # a_(k-1) + Δu_k: the two forms agree for any inputs, the observer included.
+    d = design(model, **tuning)
+    a, b = gpc_dtc.GpcDtc(d, TS), _qp(d)
+    rng = np.random.default_rng(11)
+    for c in (a, b):
+        c.reset(np.ones(d.n), np.full(d.m, 0.2))
+    for _ in range(200):
+        r, y, ua = rng.normal(size=d.n), rng.normal(size=d.n), rng.uniform(0, 1, d.m)
+        np.testing.assert_allclose(b.step(r, y, ua), a.step(r, y, ua), rtol=0, atol=1e-9)
+        sa, sb = a.snapshot(), b.snapshot()
+        for i in range(1, d.n + 1):
+            assert sb[f"y_pred_{i}"] == pytest.approx(sa[f"y_pred_{i}"], abs=1e-9)
+        assert sb["qp_status"] == float(QpStatus.OPTIMAL)
+
+
+def test_limits_that_never_bind_change_nothing() -> None:
+    d = design(CHAMBER, **CHAMBER_TUNING)
+    r, q = _chamber_steps(1200), np.zeros((1200, 2))
+    y_law, u_law = run(gpc_dtc.GpcDtc(d, TS), CHAMBER, r, q)
+    wide = _qp(d, u_min=-5.0, u_max=5.0, du_max=3.0, y_min=[-50.0, -50.0], y_max=[50.0, 50.0])
+    y_qp, u_qp = run(wide, CHAMBER, r, q)
+    np.testing.assert_allclose(u_qp, u_law, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(y_qp, y_law, rtol=0, atol=1e-8)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_constrained_chamber_never_leaves_its_input_limits(seed: int) -> None:
+    """(5.39) under random set-points, load steps, noise and limits: amplitude and rate
+    exactly kept every tick, whichever path (solved, softened, fallback) the tick took."""
+    rng = np.random.default_rng(seed)
+    d = design(CHAMBER, **CHAMBER_TUNING)
+    u_min, u_max = np.zeros(2), rng.uniform(0.5, 1.0, 2)
+    du = rng.uniform(0.01, 0.2, 2)
+    y_max = rng.uniform([3.0, 2.0], [8.0, 6.0])
+    ctrl = _qp(d, u_min=u_min, u_max=u_max, du_max=du, y_min=[-1.0, -1.0], y_max=y_max)
+    plant = DelayedLinearPlant(CHAMBER)
+    ctrl.reset(np.zeros(2), np.zeros(2))
+    u_prev, paths = np.zeros(2), set()
+    for k in range(2000):
+        if k % 200 == 0:
+            r = rng.uniform([0.0, 0.0], y_max + 0.5)
+            q = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.05)])
+        y = plant.output() + rng.normal(0.0, 0.02, 2)
+        u = ctrl.step(r, y, u_prev)
+        assert np.all(np.isfinite(u))
+        assert np.all((u >= u_min) & (u <= u_max)), (k, u)
+        assert np.all(np.abs(u - u_prev) <= du * (1 + 1e-12)), (k, u, u_prev)
+        snap = ctrl.snapshot()
+        assert [snap["u_c_1"], snap["u_c_2"]] == u.tolist()
+        paths.add(snap["qp_status"])
+        plant.advance(u + q)
+        u_prev = u
+    assert float(QpStatus.OPTIMAL) in paths
+
+
+def _closed(ctrl: Controller, r: Array, y0: Sequence[float] = (0.0, 0.0)) -> tuple[Array, list]:
+    """The nominal chamber (5.39) from rest at y0 with u = 0: outputs, and each tick's QP
+    path (None for a controller without one)."""
+    plant = DelayedLinearPlant(CHAMBER, y0)
+    ctrl.reset(np.asarray(y0, dtype=float), np.zeros(2))
+    u, ys, paths = np.zeros(2), [], []
+    for k in range(r.shape[0]):
+        y = plant.output()
+        u = np.clip(ctrl.step(r[k], y, u), 0.0, 1.0)
+        paths.append(ctrl.snapshot().get("qp_status"))
+        plant.advance(u)
+        ys.append(y)
+    return np.array(ys), paths
+
+
+def test_output_limits_hold_on_the_nominal_chamber() -> None:
+    # Nominal (the plant is the model, no noise): when every tick's QP keeps its limits
+    # hard, the chamber stays within them, since the next output is the first predicted
+    # one. With the duties in 0..1 the saturation-aware law overshoots a humidity step
+    # of 5 %RH to 5.0086 %RH, and a temperature step of 3 °C at 5 %RH pulls humidity down
+    # to 4.48 %RH (the heater dries the air); the QP keeps humidity <= 5.0, then >= 4.5.
+    d = design(CHAMBER, **CHAMBER_TUNING)
+    law = gpc_dtc.GpcDtc(d, TS, 0.0, 1.0)
+    r_h = steps(600, [(10, 0, 5.0)], 2)
+    y_law, _ = _closed(law, r_h)
+    assert np.max(y_law[:, 0]) > 5.008
+    y, paths = _closed(_qp(d, u_min=0.0, u_max=1.0, y_max=[5.0, 1.0]), r_h)
+    assert set(paths) == {float(QpStatus.OPTIMAL)}
+    assert np.max(y[:, 0]) <= 5.0 + 1e-6
+    assert_settles(y, r_h, [599], 1e-4)
+
+    r_t = steps(1000, [(0, 0, 5.0), (10, 1, 3.0)], 2)
+    y_law, _ = _closed(law, r_t, (5.0, 0.0))
+    assert np.min(y_law[:, 0]) < 4.49
+    held = _qp(d, u_min=0.0, u_max=1.0, y_min=[4.5, -1.0], y_max=[6.0, 3.05])
+    y, paths = _closed(held, r_t, (5.0, 0.0))
+    assert set(paths) == {float(QpStatus.OPTIMAL)}
+    assert np.min(y[:, 0]) >= 4.5 - 1e-6 and np.max(y[:, 1]) <= 3.05
+    assert_settles(y, r_t, [999], 1e-4)
+
+
+def test_limits_the_chamber_cannot_keep_are_softened_and_it_recovers() -> None:
+    # Temperature capped at its set-point: approaching 3 °C, the heat already given (the
+    # heater acts 9 samples late, the pole is 36.7 min) carries it past whatever the
+    # held move (Nu = 1), so the hard QP is infeasible for a while. Softened, every
+    # output row weighed alike in °C and %RH, it overshoots by 0.013 °C and settles on
+    # the set-points. (With DAQP's default weighting, in its row-normalised form, the
+    # softened moves ran the chamber up to +8.3 %RH and +6.4 °C and kept it there.)
+    d = design(CHAMBER, **CHAMBER_TUNING)
+    r = _chamber_steps(1500)
+    y, paths = _closed(_qp(d, u_min=0.0, u_max=1.0, du_max=0.05, y_max=[5.0, 3.0]), r)
+    assert float(QpStatus.SOFTENED) in paths
+    assert float(QpStatus.FALLBACK) not in paths
+    assert np.max(y[:, 1]) < 3.02
+    assert np.max(y[:, 0]) < 5.0 + 1e-6
+    assert_settles(y, r, [1499], 1e-4)
+
+
+def test_a_contradiction_falls_back_and_a_nan_gives_no_nan() -> None:
+    d = design(CHAMBER, **CHAMBER_TUNING)
+    ctrl = _qp(d, u_min=0.0, u_max=1.0, du_max=0.1, y_max=[60.0, 60.0])
+    ctrl.reset(np.array([1.0, 1.0]), np.array([0.3, 0.3]))
+    # The humidifier reports 1.5 (outside 0..1) with du_max = 0.1: nothing is feasible.
+    u = ctrl.step(np.array([1.0, 1.0]), np.array([1.0, 1.0]), np.array([1.5, 0.3]))
+    assert ctrl.snapshot()["qp_status"] == float(QpStatus.FALLBACK)
+    assert u[0] == 1.0 and abs(u[1] - 0.3) <= 0.1 * (1 + 1e-12)
+    ctrl.step(np.array([1.0, 1.0]), np.array([1.0, 1.0]), u)
+    assert ctrl.snapshot()["qp_status"] == float(QpStatus.OPTIMAL)
+    u = ctrl.step(np.array([1.0, 1.0]), np.array([np.nan, 1.0]), u)
+    assert np.all(np.isfinite(u)) and np.all((u >= 0.0) & (u <= 1.0))
+    assert ctrl.snapshot()["qp_status"] == float(QpStatus.FALLBACK)
+
+
+def test_the_constrained_form_checks_its_limits() -> None:
+    d = design(CHAMBER, **CHAMBER_TUNING)
+    with pytest.raises(ValueError, match="2 inputs and 1 outputs"):
+        gpc_dtc.GpcDtcQp(d, TS, Limits.of(2, u_max=1.0))
+    with pytest.raises(ValueError, match="one per output"):
+        Limits.of(2, n=2, y_max=[1.0, 2.0, 3.0])
+    keys = set(_qp(d, u_max=1.0).snapshot())
+    assert keys == {
+        "u_c_1",
+        "u_c_2",
+        "u_unc_1",
+        "u_unc_2",
+        "y_pred_1",
+        "y_pred_2",
+        "qp_status",
+        "qp_iter",
+        "qp_exitflag",
+    }

@@ -105,3 +105,63 @@ def test_limits_turn_on_the_constrained_gpc(
     assert y[-1] == pytest.approx(26.0, abs=1e-3)
     assert cli.main(["design", str(cfg), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["constrained"] is True
+
+
+def _gpc_dtc_config(tmp: Path, extra: str) -> Path:
+    """deploy/emulated-gpc-dtc.toml with its [controller] section extended."""
+    text = (DEPLOY / "emulated-gpc-dtc.toml").read_text(encoding="utf-8")
+    head, sep, tail = text.partition("u_max = [1.0, 1.0]\n")
+    assert sep, "the example config changed: update this test"
+    cfg = tmp / "gpc-dtc.toml"
+    cfg.write_text(head + sep + extra + tail, encoding="utf-8")
+    return cfg
+
+
+def test_the_constrained_gpc_dtc_keeps_rate_and_output_limits(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # The chamber (5.39) with its duties rate-limited and humidity capped at its
+    # set-point of 52 %RH, which the unconstrained law overshoots (52.09 %RH). The cap
+    # holds until the unmeasured heat loss at 100 min: less heating dries the air less,
+    # humidity rises before the observer has seen the loss, and the QP softens the cap
+    # (52.07 %RH at 103 min), trading temperature for it.
+    metrics, rows = _simulate(DEPLOY / "emulated-gpc-dtc.toml", tmp_path, capsys)
+    assert metrics["y_peak_per_output"][0] > 52.05
+    cfg = _gpc_dtc_config(tmp_path, "du_max = [0.1, 0.05]\ny_max = [52.0, 30.0]\n")
+    metrics, rows = _simulate(cfg, tmp_path, capsys)
+    assert metrics["stable"]
+    u = np.array([[float(r["u_1"]), float(r["u_2"])] for r in rows])
+    y = np.array([[float(r["y_1"]), float(r["y_2"])] for r in rows])
+    assert np.all((u >= 0.0) & (u <= 1.0))
+    du = np.max(np.abs(np.diff(u, axis=0)), axis=0)
+    assert du[0] <= 0.1 + 1e-9 and du[1] <= 0.05 + 1e-9
+    t = np.array([float(r["t"]) for r in rows])
+    assert np.max(y[t < 100.0, 0]) <= 52.0 + 1e-6
+    assert np.max(y[:, 0]) < 52.1
+    at_99 = next(r for r in rows if float(r["t"]) == pytest.approx(99.0))
+    assert float(at_99["y_1"]) == pytest.approx(52.0, abs=0.01)
+    assert float(at_99["y_2"]) == pytest.approx(25.0, abs=0.01)
+    assert cli.main(["design", str(cfg), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["type"] == "gpc-dtc" and d["constrained"] is True
+    assert d["constraints"]["du_max"] == [0.1, 0.05]
+    assert d["constraints"]["y_max"] == [52.0, 30.0]
+    assert d["constraints"]["y_min"] == [None, None]
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        ("y_max = [52.0, 30.0, 1.0]\n", "y_max needs 1 or 2 values (one per output)"),
+        ("du_max = [0.1, 0.0]\n", "du_max must be positive"),
+        ("y_min = [60.0, 20.0]\ny_max = [52.0, 30.0]\n", "y_min must be below y_max"),
+    ],
+)
+def test_bad_limits_of_the_gpc_dtc_are_refused_in_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], extra: str, message: str
+) -> None:
+    cfg = _gpc_dtc_config(tmp_path, extra)
+    assert cli.main(["simulate", str(cfg), "--json"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert str(cfg) in err and "controller" in err and message in err, err
