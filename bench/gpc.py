@@ -18,6 +18,12 @@ all bind at times. Per tick, with perf_counter_ns (less the timer's own cost):
 3. the same loop with measurement noise (σ = 0.01 °C), once with C = 1 (the deadbeat
    observer, thesis default) and once with the observer polynomial C = (1 - 0.9 z^-1)^2.
 
+Before it, the GPC-DTC of chapter 5 on the 2 x 2 chamber (5.39) with the experiment's
+tuning p = (6, 10), λ = 0, β = (0.9, 0.9), on a set-point programme for both outputs with
+a heat loss switched on and off: the unconstrained (saturation-aware) step, then the
+constrained one (duties in 0..1, rates 0.1 and 0.05 a sample, humidity capped at the
+set-point it is stepped to, plus 0.1 %RH) beside its bare warm DAQP solve.
+
 Medians and p99 in µs. The garbage collector is off while a loop is timed (a collection in
 a 20 µs tick is a p99 outlier of the interpreter, not of the controller).
 """
@@ -33,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from controllers import gpc_mr
+from controllers import gpc_dtc, gpc_mr
 from controllers.qp import Limits, QpStatus
 from sim_plant import lti
 from sim_plant.plant import DelayedLinearPlant
@@ -90,20 +96,36 @@ class _Run:
     ms: int
 
 
-def _closed_loop(ctrl: gpc_mr.GpcMrQp, model: lti.DiscreteModel, noise: float, bare: bool) -> _Run:
+def _mr_setpoint(k: int) -> np.ndarray:
+    return np.array([SETPOINTS[(k // HOLD) % len(SETPOINTS)]])
+
+
+def _mr_load(k: int) -> np.ndarray:
+    return np.array([LOSS if (k // LOSS_PERIOD) % 2 else 0.0, 0.0])
+
+
+def _closed_loop(
+    ctrl: gpc_mr.GpcMrQp | gpc_dtc.GpcDtcQp,
+    model: lti.DiscreteModel,
+    noise: float,
+    bare: bool,
+    setpoint: Callable[[int], np.ndarray] = _mr_setpoint,
+    load: Callable[[int], np.ndarray] = _mr_load,
+) -> _Run:
     """The loop; with ``bare``, each tick's QP is also solved by a DAQP workspace of its
     own (warm-started by the same sequence of problems) and by ``daqp.solve``, each
     timed just after the step, so that the three see the same machine."""
     import daqp
 
     rng = np.random.default_rng(1)
-    plant = DelayedLinearPlant(model, [0.0])
-    ctrl.reset(np.zeros(1), np.zeros(2))
+    n, m = model.n_outputs, model.n_inputs
+    plant = DelayedLinearPlant(model)
+    ctrl.reset(np.zeros(n), np.zeros(m))
     hess, a, _, bu0, bl0, ms = ctrl.qp.problem()
     replica = daqp.Model()
     replica.settings = {"eps_prox": 0.0}
     replica.setup(hess, np.zeros(hess.shape[0]), a, bu0, bl0, np.zeros(bu0.size, dtype=np.intc))
-    u_prev = np.zeros(2)
+    u_prev = np.zeros(m)
     clock = time.perf_counter_ns
     step_ns, warm_ns, cold_ns, problems, moves, bare_moves, status, iters = (
         [],
@@ -118,10 +140,10 @@ def _closed_loop(ctrl: gpc_mr.GpcMrQp, model: lti.DiscreteModel, noise: float, b
     gc.disable()
     try:
         for k in range(TICKS):
-            r = np.array([SETPOINTS[(k // HOLD) % len(SETPOINTS)]])
+            r = setpoint(k)
             y = plant.output()
             if noise:
-                y = y + rng.normal(0.0, noise, 1)
+                y = y + rng.normal(0.0, noise, n)
             t0 = clock()
             u = ctrl.step(r, y, u_prev)
             t1 = clock()
@@ -141,9 +163,8 @@ def _closed_loop(ctrl: gpc_mr.GpcMrQp, model: lti.DiscreteModel, noise: float, b
                 cold_ns.append(t2 - t1)
                 problems.append((h, bu, bl))
                 moves.append(u)
-                bare_moves.append(x[:2])
-            q = np.array([LOSS if (k // LOSS_PERIOD) % 2 else 0.0, 0.0])
-            plant.advance(u + q)
+                bare_moves.append(x[:m])
+            plant.advance(u + load(k))
             u_prev = u
     finally:
         gc.enable()
@@ -235,7 +256,90 @@ def _osqp(run: _Run) -> tuple[list[int], list[int], float] | None:
     return cold_ns, scratch_ns, _max_move_gap(run, firsts)
 
 
+# GPC-DTC on (5.39): set-points (deviations from rest: %RH, °C), 500 ticks each (100 min).
+DTC_SETPOINTS = ((7.0, 0.0), (7.0, 4.3), (3.0, 4.3), (5.0, 1.0))
+DTC_HOLD = 500
+DTC_LOSS = -0.05  # of heater duty, every other LOSS_PERIOD
+DTC_TARGET_MEDIAN_US = 20.0
+
+
+def _chamber_2x2() -> tuple[lti.DiscreteModel, gpc_dtc.GpcDtcDesign]:
+    rows = (
+        ((10.6, [2.738, 1.0], 0.22), (-7.099, [6.482, 1.0], 0.13)),
+        ((-1.123, [2.829, 1.0], 0.0), (23.66, [36.71, 1.0], 1.86)),
+    )
+    els = tuple(tuple(lti.sample_tf([k], den, TS, h) for k, den, h in row) for row in rows)
+    model = lti.DiscreteModel(els, TS)
+    d = gpc_dtc.design(
+        [[e.num for e in row] for row in els],
+        [[e.den for e in row] for row in els],
+        model.delays(),
+        horizon=[6, 10],
+        lam=0.0,
+        beta=[0.9, 0.9],
+    )
+    return model, d
+
+
+def _dtc_setpoint(k: int) -> np.ndarray:
+    return np.array(DTC_SETPOINTS[(k // DTC_HOLD) % len(DTC_SETPOINTS)])
+
+
+def _dtc_load(k: int) -> np.ndarray:
+    return np.array([0.0, DTC_LOSS if (k // LOSS_PERIOD) % 2 else 0.0])
+
+
+def bench_gpc_dtc(overhead: int) -> None:
+    model, d = _chamber_2x2()
+    print(
+        f"GPC-DTC on the chamber (5.39), p = (6, 10), lambda = 0, beta = 0.9: "
+        f"{d.model.nx} observer states, N = {d.horizon}; {TICKS} ticks (us per tick; median, p99)"
+    )
+    law = gpc_dtc.GpcDtc(d, TS, 0.0, 1.0)
+    for _ in range(2):  # the first pass warms up imports and caches
+        plant = DelayedLinearPlant(model)
+        law.reset(np.zeros(2), np.zeros(2))
+        u, step_ns = np.zeros(2), []
+        clock = time.perf_counter_ns
+        gc.disable()
+        try:
+            for k in range(TICKS):
+                r, y = _dtc_setpoint(k), plant.output()
+                t0 = clock()
+                u = law.step(r, y, u)
+                t1 = clock()
+                step_ns.append(t1 - t0)
+                plant.advance(u + _dtc_load(k))
+        finally:
+            gc.enable()
+    med, p99 = _stats(step_ns, overhead)
+    print(
+        f"  GpcDtc.step (unconstrained)           median {med:7.2f}  p99 {p99:7.2f}   "
+        f"target median <= {DTC_TARGET_MEDIAN_US:g}: "
+        f"{'met' if med <= DTC_TARGET_MEDIAN_US else 'NOT met'}"
+    )
+    limits = Limits.of(2, n=2, u_min=0.0, u_max=1.0, du_max=[0.1, 0.05], y_max=[7.1, 4.6])
+    ctrl = gpc_dtc.GpcDtcQp(d, TS, limits)
+    kw = dict(setpoint=_dtc_setpoint, load=_dtc_load)
+    _closed_loop(ctrl, model, 0.0, bare=False, **kw)
+    run = _closed_loop(ctrl, model, 0.0, bare=True, **kw)
+    paths = np.bincount(run.status.astype(int), minlength=3)
+    med, p99 = _stats(run.step_ns, overhead)
+    w_med, w_p99 = _stats(run.warm_ns, overhead)
+    print(
+        f"  GpcDtcQp.step ({ctrl.qp.n_constraints} constraints)       median {med:7.2f}  "
+        f"p99 {p99:7.2f}   paths {paths[0]}/{paths[1]}/{paths[2]}, "
+        f"DAQP iterations mean {run.iterations.mean():.2f}"
+    )
+    print(
+        f"  bare DAQP, Model.update + solve (warm) median {w_med:7.2f}  p99 {w_p99:7.2f}   "
+        f"step / bare solve {med / w_med:.2f}x"
+    )
+    print()
+
+
 def bench_gpc() -> None:
+    bench_gpc_dtc(_timer_overhead())
     model, row = _chamber()
     limits = Limits.of(2, u_min=0.0, u_max=1.0, du_max=0.05, y_max=5.1)
     design = gpc_mr.design(row, 20, 10, r1=0.5, r2=0.1, u2_ref=0.0)
