@@ -121,7 +121,7 @@ def _closed_loop(
     n, m = model.n_outputs, model.n_inputs
     plant = DelayedLinearPlant(model)
     ctrl.reset(np.zeros(n), np.zeros(m))
-    hess, a, _, bu0, bl0, ms = ctrl.qp.problem()
+    hess, a, _, bu0, bl0, ms = ctrl.problem()
     replica = daqp.Model()
     replica.settings = {"eps_prox": 0.0}
     replica.setup(hess, np.zeros(hess.shape[0]), a, bu0, bl0, np.zeros(bu0.size, dtype=np.intc))
@@ -152,7 +152,7 @@ def _closed_loop(
             status.append(snap["qp_status"])
             iters.append(snap["qp_iter"])
             if bare:
-                _, _, h, bu, bl, _ = ctrl.qp.problem()
+                _, _, h, bu, bl, _ = ctrl.problem()
                 t0 = clock()
                 replica.update(f=h, bupper=bu, blower=bl)
                 x = replica.solve()[0]

@@ -668,6 +668,10 @@ class GpcDtcQp:
         z[self._ir : -1] = r
         return np.array(core.step(np.asarray(u_applied, dtype=float).tolist()))
 
+    def problem(self) -> tuple[Array, Array, Array, Array, Array, int]:
+        """The last tick's QP as DAQP received it (``AffineQp.problem``)."""
+        return self._core.problem()
+
     def last_plan(self) -> tuple[Array | None, Array]:
         """(U of the last QP, or None on the fallback path; its free response f)."""
         plan = self.qp.plan

@@ -660,6 +660,9 @@ class GpcMrQp(_Observer):
             unc_z=d.u_z,
             extra_z=d.e_z[None, :],
         )
+        self._s_u = slice(self._iu, self._iy)
+        self._s_y = slice(self._iy, self._ir)
+        self._s_r = slice(self._ir, self._ir + 1)
         self._keys = ["u_c"] if m == 1 else [f"u_c_{j + 1}" for j in range(m)]
         self._unc_keys = ["u_unc"] if m == 1 else [f"u_unc_{j + 1}" for j in range(m)]
         self.reset(np.zeros(1), np.clip(np.zeros(m), limits.u_min, limits.u_max))
@@ -674,10 +677,14 @@ class GpcMrQp(_Observer):
     def step(self, r: Array, y: Array, u_applied: Array) -> Array:
         core = self._core
         z = core.z
-        z[self._iu : self._iy] = u_applied
-        z[self._iy : self._ir] = y
-        z[self._ir : self._ir + 1] = r
+        z[self._s_u] = u_applied
+        z[self._s_y] = y
+        z[self._s_r] = r
         return np.array(core.step(u_applied.tolist()))
+
+    def problem(self) -> tuple[Array, Array, Array, Array, Array, int]:
+        """The last tick's QP as DAQP received it (``AffineQp.problem``)."""
+        return self._core.problem()
 
     def last_plan(self) -> tuple[Array | None, Array]:
         """(U of the last QP, or None on the fallback path; the free response F s_k)."""

@@ -31,10 +31,11 @@ What happens when the QP cannot be solved, in order:
    finite: the caller's unconstrained move, clipped to the rate window around u_(k-1) and
    then to [u_min, u_max]. Amplitude is clipped last, so a duty is never out of range.
 
-Whatever the path, the returned move is clipped the same way, which also removes DAQP's
-feasibility tolerance (primal_tol) from the applied move; a solved move is first put
-exactly on the limits whose multipliers DAQP reports non-zero (its least-distance form
-leaves rounding there). No path returns a NaN, even for a NaN measurement.
+Whatever the path, the returned move lies in the window [max(u_min, u_(k-1) - du_max),
+min(u_max, u_(k-1) + du_max)], which also removes DAQP's feasibility tolerance
+(primal_tol) from the applied move; a solved move within ``_SNAP`` (relative to the
+channel's scale) of an edge of its window is put exactly on it, since DAQP leaves
+rounding on an active limit. No path returns a NaN, even for a NaN measurement.
 
 Warm start: each problem (hard, soft) keeps one DAQP workspace (``daqp.Model``); updating
 only h and the bounds keeps the working set of its previous solve, which starts the next
@@ -61,6 +62,9 @@ _SOFT = 8
 _EXIT_OPTIMAL = 1
 _EXIT_SOFT_OPTIMAL = 2
 
+# A solved move this close to an edge of its window (relative to the channel's scale)
+# is put on it: DAQP leaves rounding of this order on an active limit.
+_SNAP = 1e-9
 # A G row is "zero" (the output step is out of every input's reach) below this, relative.
 _ZERO_ROW = 1e-12
 # DAQP's infinity: bounds beyond it are never active.
@@ -73,6 +77,9 @@ class QpStatus(enum.IntEnum):
     OPTIMAL = 0
     SOFTENED = 1
     FALLBACK = 2
+
+
+_OPTIMAL = QpStatus.OPTIMAL
 
 
 def _per_channel(
@@ -192,6 +199,32 @@ def _finish(
             v = a_hi
         if v != v:  # p - d was NaN with v at an infinite end
             v = min(max(0.0, a_lo), a_hi)
+        out.append(v)
+    return out
+
+
+def _window(
+    xs: list[float], u_prev: list[float], chan: list[tuple[float, float, float, float]]
+) -> list[float] | None:
+    """Move 0 of a solution (xs) within its window [max(u_min, u_(k-1) - du_max),
+    min(u_max, u_(k-1) + du_max)], put on an edge it lies within ``_SNAP`` of; None if a
+    value is not finite or a window is empty (u_(k-1) further out of range than a rate
+    step). ``chan`` holds (u_min, u_max, du_max, snap distance) per input. Plain floats,
+    one pass: this runs every tick."""
+    out = []
+    for v, p, (a_lo, a_hi, d, tol) in zip(xs, u_prev, chan, strict=True):
+        lo = p - d
+        hi = p + d
+        if lo < a_lo:
+            lo = a_lo
+        if hi > a_hi:
+            hi = a_hi
+        if v - v or not lo <= hi:  # inf or NaN (v - v is NaN), or no window
+            return None
+        if v < lo + tol:
+            v = lo
+        elif v > hi - tol:
+            v = hi
         out.append(v)
     return out
 
@@ -320,18 +353,13 @@ class MpcQp:
             if contiguous
             else rows_out
         )
-        # Which multipliers say that move 0 of input i sits on a limit: its amplitude
-        # bound's and its move-0 rate row's (DAQP's constraint order). ``_lam_take``
-        # gathers both for every input with one call, [amp_0, rate_0, amp_1, ..]; a limit
-        # an input does not have reads a placeholder that ``_chan`` marks as absent.
-        take: list[int] = []
-        self._chan: list[tuple[float, float, float, bool, bool]] = []
+        # Per input: its range, its rate and the distance below which a solved move is
+        # put on an edge of its window (``_move``).
+        self._chan: list[tuple[float, float, float, float]] = []
         for i in range(m):
-            has_amp = bool(self._ms)
-            has_rate = i in self._rate_ch
-            take += [i if has_amp else 0, self._r0 + self._rate_ch.index(i) if has_rate else 0]
-            self._chan.append((self._lo[i], self._hi[i], self._du[i], has_amp, has_rate))
-        self._lam_take = np.array(take, dtype=np.intp)
+            finite = [abs(v) for v in (self._lo[i], self._hi[i], self._du[i]) if math.isfinite(v)]
+            tol = _SNAP * max([1.0, *finite])
+            self._chan.append((self._lo[i], self._hi[i], self._du[i], tol))
         self._sense_hard = np.zeros(n_c, dtype=np.intc)
         self._sense_soft = np.zeros(n_c, dtype=np.intc)
         self._sense_soft[self._o0 :] = _SOFT
@@ -388,8 +416,11 @@ class MpcQp:
         # constraint set): the unconstrained minimiser -Hq^-1 h is the solution.
         self._hard = self._model(self._sense_hard) if self._bu.size else None
         self._soft = self._model(self._sense_soft) if self._n_out else None
-        self._cold_hard = False  # a fresh workspace is cold already
-        self._cold_soft = False
+        # Whether the next solve starts from no working set: after a failure, and
+        # always without warm starts (a fresh workspace is cold already).
+        self._always_cold = not self.warm_start
+        self._cold_hard = self._always_cold
+        self._cold_soft = self._always_cold
         # The last solve's outcome (see ``solve_fast``).
         self.plan: Array | None = None
         self.status = QpStatus.OPTIMAL
@@ -438,6 +469,7 @@ class MpcQp:
     ) -> QpResult:
         """``solve`` with the bounds already computed (contiguous float arrays, used by
         DAQP in place until the next call)."""
+        self._last = (h, bu, bl)
         u = self.solve_fast(h, bu, bl, u_prev, fallback)
         return QpResult(u, self.plan, self.status, self.iterations, self.exitflag)
 
@@ -447,28 +479,25 @@ class MpcQp:
         """``solve_prepared`` returning only the move; the plan, the path, the iterations
         and DAQP's flag are left in ``plan``, ``status``, ``iterations`` and ``exitflag``.
         (No result object is made: this runs every tick.)"""
-        self._last = (h, bu, bl)
         hard = self._hard
         if hard is None:
             x = -(self._hinv @ h)
             self.plan, self.status, self.iterations, self.exitflag = x, QpStatus.OPTIMAL, 0, 0
             return _finish(x[: self.m].tolist(), u_prev, self._lo, self._hi, self._du)
-        if self._cold_hard or not self.warm_start:
+        if self._cold_hard:
             hard.update(f=h, bupper=bu, blower=bl, sense=self._sense_hard.copy())
         else:
             hard.update(f=h, bupper=bu, blower=bl)
         x, _, flag, info = hard.solve()
         iters: int = info["iterations"]
         if flag == _EXIT_OPTIMAL:
-            u = self._move(x, info["lam"], u_prev)
+            u = _window(x[: self.m].tolist(), u_prev, self._chan)
             if u is not None:
-                self._cold_hard = False
-                self.plan, self.status, self.iterations, self.exitflag = (
-                    x,
-                    QpStatus.OPTIMAL,
-                    iters,
-                    flag,
-                )
+                self._cold_hard = self._always_cold
+                self.plan = x
+                self.status = _OPTIMAL
+                self.iterations = iters
+                self.exitflag = flag
                 return u
         return self._retry(h, bu, bl, u_prev, fallback, iters, flag)
 
@@ -486,16 +515,16 @@ class MpcQp:
         self._cold_hard = True
         soft = self._soft
         if soft is not None:
-            if self._cold_soft or not self.warm_start:
+            if self._cold_soft:
                 soft.update(f=h, bupper=bu, blower=bl, sense=self._sense_soft.copy())
             else:
                 soft.update(f=h, bupper=bu, blower=bl)
             x, _, flag, info = soft.solve()
             iters += int(info["iterations"])
             if flag in (_EXIT_OPTIMAL, _EXIT_SOFT_OPTIMAL):
-                u = self._move(x, info["lam"], u_prev)
+                u = _window(x[: self.m].tolist(), u_prev, self._chan)
                 if u is not None:
-                    self._cold_soft = False
+                    self._cold_soft = self._always_cold
                     self.plan, self.status = x, QpStatus.SOFTENED
                     self.iterations, self.exitflag = int(iters), int(flag)
                     return u
@@ -506,41 +535,10 @@ class MpcQp:
             np.asarray(fallback, dtype=float).tolist(), u_prev, self._lo, self._hi, self._du
         )
 
-    def _move(self, x: Array, lam: Array, u_prev: list[float]) -> list[float] | None:
-        """Move 0 of a solution (None if not finite), put exactly on the limits its
-        multipliers say are active, then clipped as ``_finish`` does (which removes DAQP's
-        primal_tol). Plain floats, one pass: this runs every tick."""
-        xs: list[float] = x[: self.m].tolist()
-        lv: list[float] = lam.take(self._lam_take).tolist()
-        out = []
-        k = 0
-        for v, p, (a_lo, a_hi, d, has_amp, has_rate) in zip(xs, u_prev, self._chan, strict=True):
-            if v - v:  # inf or NaN (v - v is NaN, which is true)
-                return None
-            la = lv[k]
-            if has_amp and la:  # > 0: the upper bound is active
-                v = a_hi if la > 0.0 else a_lo
-            else:
-                lr = lv[k + 1]
-                if has_rate and lr:
-                    v = p + d if lr > 0.0 else p - d
-            k += 2
-            if v < p - d:
-                v = p - d
-            elif v > p + d:
-                v = p + d
-            if v < a_lo:
-                v = a_lo
-            elif v > a_hi:
-                v = a_hi
-            if v != v:  # u_prev was NaN
-                v = min(max(0.0, a_lo), a_hi)
-            out.append(v)
-        return out
-
     def problem(self) -> tuple[Array, Array, Array, Array, Array, int]:
-        """(Hq, A, h, upper, lower, ms) of the last solve, as DAQP received them (copies):
-        for benchmarks and diagnosis."""
+        """(Hq, A, h, upper, lower, ms) of the last ``solve`` or ``solve_prepared``, as
+        DAQP received them (copies): for benchmarks and diagnosis. (``solve_fast`` leaves
+        this alone; ``AffineQp.problem`` is its counterpart.)"""
         h, bu, bl = self._last
         return self._hess.copy(), self._a.copy(), np.array(h), bu.copy(), bl.copy(), self._ms
 
@@ -603,14 +601,11 @@ class AffineQp:
         )
         self._i1 = i1
         self._cur = 0
+        self.z: Array = self._views[0][0]
         self.u: list[float] = []
 
-    # The views of the current buffer: this tick's z (to fill), then what the last
-    # step computed.
-    @property
-    def z(self) -> Array:
-        return self._views[self._cur][0]
-
+    # The views of the current buffer: what the last step computed (``z``, this tick's
+    # z to fill, is an attribute: it is read every tick).
     @property
     def state(self) -> Array:
         return self._views[self._cur][1]
@@ -626,6 +621,14 @@ class AffineQp:
     @property
     def extra(self) -> Array:
         return self._views[self._cur][6]
+
+    def problem(self) -> tuple[Array, Array, Array, Array, Array, int]:
+        """(Hq, A, h, upper, lower, ms) of the last step, as DAQP received them (copies;
+        before any step, h = 0 and the bounds' constant parts): for benchmarks and
+        diagnosis."""
+        hess, a, _, _, _, ms = self.qp.problem()
+        _, _, h, bu, bl, _, _ = self._views[self._cur]
+        return hess, a, h.copy(), bu.copy(), bl.copy(), ms
 
     def last_z(self) -> Array:
         """The z of the last step (a view, valid until the next step)."""
@@ -644,6 +647,9 @@ class AffineQp:
             buf[:] = 0.0
             buf[self._i1] = 1.0
         self._cur = 0
+        self.z = self._views[0][0]
+        self._views[0][3][:] = self.qp._const_bu
+        self._views[0][4][:] = self.qp._const_bl
         self.state[:] = state
         self.unc[:] = u0
         self.u = np.asarray(u0, dtype=float).tolist()
@@ -651,12 +657,12 @@ class AffineQp:
     def step(self, u_prev: list[float]) -> list[float]:
         """The move for the z the caller has filled (``self.z``); afterwards the views
         show this tick's results and the next tick's z."""
-        cur = self._cur
-        nxt = 1 - cur
-        np.dot(self._t, self._views[cur][0], out=self._bufs[nxt])
+        nxt = 1 - self._cur
+        np.dot(self._t, self.z, out=self._bufs[nxt])
         self._cur = nxt
-        v = self._views[nxt]
-        u = self.qp.solve_fast(v[2], v[3], v[4], u_prev, v[5])
+        z, _, h, bu, bl, unc, _ = self._views[nxt]
+        self.z = z
+        u = self.qp.solve_fast(h, bu, bl, u_prev, unc)
         self.u = u
         return u
 
