@@ -58,7 +58,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from controllers import carima, poly
-from controllers.qp import AffineQp, Limits, MpcQp
+from controllers.qp import AffineQp, Limits
 
 Array = np.ndarray
 
@@ -613,28 +613,17 @@ class GpcDtcQp:
     ) -> None:
         if not ts > 0:
             raise ValueError("the sample time must be positive")
-        if limits.m != d.m or limits.n != d.n:
-            raise ValueError(
-                f"the limits are for {limits.m} inputs and {limits.n} outputs, the model "
-                f"has {d.m} and {d.n}"
-            )
         self.ts = float(ts)
         self.design = d
         self.limits = limits
         self.n, self.m = d.n, d.m
         form = qp_form(d)
         self.form = form
-        self.qp = MpcQp(
+        self._core = AffineQp.of(
             form.hess,
             form.g,
-            d.m,
             limits,
-            rho_soft=rho_soft,
-            iter_limit=iter_limit,
-            warm_start=warm_start,
-        )
-        self._core = AffineQp(
-            self.qp,
+            d.n,
             state_z=form.state_z,
             h_z=form.h_z,
             free_z=form.f_z,
@@ -642,7 +631,11 @@ class GpcDtcQp:
             one_z=form.one_z,
             unc_z=form.unc_z,
             extra_z=form.pred_z,
+            rho_soft=rho_soft,
+            iter_limit=iter_limit,
+            warm_start=warm_start,
         )
+        self.qp = self._core.qp
         nx, m, n = d.model.nx, d.m, d.n
         self._nx = nx
         self._ia1, self._iy, self._ir = nx + m, nx + 2 * m, nx + 2 * m + n

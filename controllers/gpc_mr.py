@@ -74,7 +74,7 @@ from typing import Any
 import numpy as np
 
 from controllers import poly
-from controllers.qp import AffineQp, Limits, MpcQp
+from controllers.qp import AffineQp, Limits
 
 Array = np.ndarray
 Element = tuple[Sequence[float] | Array, Sequence[float] | Array, int]
@@ -629,29 +629,18 @@ class GpcMrQp(_Observer):
         warm_start: bool = True,
     ) -> None:
         super().__init__(d, ts)
-        if limits.m != d.m or limits.n != 1:
-            raise ValueError(
-                f"the limits are for {limits.m} inputs and {limits.n} outputs, the model "
-                f"has {d.m} and 1"
-            )
         self.limits = limits
-        self.qp = MpcQp(
-            d.hess,
-            d.g,
-            d.m,
-            limits,
-            rho_soft=rho_soft,
-            iter_limit=iter_limit,
-            warm_start=warm_start,
-        )
         n, m = d.n, d.m
         nz = n + m + 3
         up_z = np.zeros((m, nz))
         up_z[:, n : n + m] = np.eye(m)
         one_z = np.zeros(nz)
         one_z[-1] = 1.0
-        self._core = AffineQp(
-            self.qp,
+        self._core = AffineQp.of(
+            d.hess,
+            d.g,
+            limits,
+            1,
             state_z=d.s_z,
             h_z=d.h_z,
             free_z=d.f_z,
@@ -659,7 +648,11 @@ class GpcMrQp(_Observer):
             one_z=one_z,
             unc_z=d.u_z,
             extra_z=d.e_z[None, :],
+            rho_soft=rho_soft,
+            iter_limit=iter_limit,
+            warm_start=warm_start,
         )
+        self.qp = self._core.qp
         self._s_u = slice(self._iu, self._iy)
         self._s_y = slice(self._iy, self._ir)
         self._s_r = slice(self._ir, self._ir + 1)

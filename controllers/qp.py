@@ -604,6 +604,47 @@ class AffineQp:
         self.z: Array = self._views[0][0]
         self.u: list[float] = []
 
+    @classmethod
+    def of(
+        cls,
+        hess: Array,
+        g: Array,
+        limits: Limits,
+        n_outputs: int,
+        *,
+        state_z: Array,
+        h_z: Array,
+        free_z: Array,
+        u_prev_z: Array,
+        one_z: Array,
+        unc_z: Array,
+        extra_z: Array,
+        rho_soft: float = 1e-6,
+        iter_limit: int = 1000,
+        warm_start: bool = True,
+    ) -> AffineQp:
+        """The QP of ``hess`` and ``g`` under ``limits`` (checked against the model's
+        inputs, the columns of u_prev_z's rows, and its ``n_outputs``) and its tick."""
+        m = u_prev_z.shape[0]
+        if limits.m != m or limits.n != n_outputs:
+            raise ValueError(
+                f"the limits are for {limits.m} inputs and {limits.n} outputs, the model "
+                f"has {m} and {n_outputs}"
+            )
+        qp = MpcQp(
+            hess, g, m, limits, rho_soft=rho_soft, iter_limit=iter_limit, warm_start=warm_start
+        )
+        return cls(
+            qp,
+            state_z=state_z,
+            h_z=h_z,
+            free_z=free_z,
+            u_prev_z=u_prev_z,
+            one_z=one_z,
+            unc_z=unc_z,
+            extra_z=extra_z,
+        )
+
     # The views of the current buffer: what the last step computed (``z``, this tick's
     # z to fill, is an attribute: it is read every tick).
     @property
