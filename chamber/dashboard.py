@@ -92,8 +92,16 @@ LATENESS = ("now", "mean", "p99", "max")
 # (mode, command, …) are INFO.
 EVENT_LEVELS = {"alarm": "ERROR", "safe_failed": "CRITICAL", "bad_reading": "WARN"}
 
+# A constrained controller's path each tick (controllers/qp.py, the snapshot's qp_status)
+# and what the event log says when it changes.
+QP_PATHS = {
+    0: ("solved", "INFO", "QP solved with every limit hard"),
+    1: ("softened", "WARN", "QP infeasible: output limits softened"),
+    2: ("fallback", "WARN", "QP fallback: the unconstrained move, clipped to the input limits"),
+}
+
 # The top-level entities of the layout, which no channel may shadow.
-RESERVED = frozenset({"duty", "mode", "alarms", "events", "loop", "status", "config"})
+RESERVED = frozenset({"duty", "mode", "alarms", "events", "loop", "status", "config", "controller"})
 
 
 def _path(*parts: str) -> str:
@@ -126,6 +134,7 @@ class Layout:
     units: tuple[str, ...] = ()
     time_unit: str = "s"
     inferred: bool = False  # names made up from a telemetry sample, not from a config
+    qp: bool = False  # the controller reports a QP path (a constrained predictive one)
 
     @property
     def seconds_per_unit(self) -> float:
@@ -212,11 +221,15 @@ def blueprint(layout: Layout) -> rrb.Blueprint:
     events = rrb.TextLogView(origin="/", contents=["/events", "/mode"], name="events and mode")
     lateness = _plot("/loop/lateness", "loop lateness [ms]")
     overruns = _plot("/loop/overruns", "overruns", legend=False)
+    timing: list[rrb.View] = [lateness, overruns]
+    if layout.qp:
+        paths = ", ".join(f"{c} {name}" for c, (name, _, _) in QP_PATHS.items())
+        timing.append(_plot("/controller/qp_status", f"QP path ({paths})", legend=False))
     root = rrb.Vertical(
         rrb.Horizontal(*channel_views),
         duties,
         rrb.Horizontal(mode, alarms, events, column_shares=[1.0, 1.0, 1.2]),
-        rrb.Horizontal(lateness, overruns, column_shares=[2.0, 1.0]),
+        rrb.Horizontal(*timing, column_shares=[2.0, 1.0, 1.0][: len(timing)]),
         row_shares=[3.0, 2.0, 1.5, 1.2],
     )
     return rrb.Blueprint(
@@ -245,6 +258,7 @@ class Dashboard:
         self._program: str | None = None
         self._alarms: set[str] = set()
         self._alarm_text: dict[str, str] = {}
+        self._qp_path: int | None = None
         if config is not None:
             self.config(config)
 
@@ -325,16 +339,29 @@ class Dashboard:
         self.rec.log(
             "/loop/overruns", rr.SeriesLines(names="overruns", colors=[(214, 39, 40)]), static=True
         )
+        if layout.qp:
+            self.rec.log(
+                "/controller/qp_status",
+                rr.SeriesLines(names="QP path", colors=[(188, 189, 34)], widths=2.0),
+                static=True,
+            )
         self.rec.send_blueprint(blueprint(layout), make_active=True, make_default=True)
 
     # -- payloads
 
     def config(self, payload: Mapping[str, Any]) -> None:
-        self._set_layout(Layout.from_config(payload))
+        layout = Layout.from_config(payload)
+        if self.layout is not None and self.layout.qp:
+            layout = dataclasses.replace(layout, qp=True)  # seen in telemetry already
+        self._set_layout(layout)
         self.rec.log("/config", _document(payload), static=True)
 
     def telemetry(self, payload: Mapping[str, Any]) -> None:
         layout = Layout.infer(payload) if self.layout is None else self.layout.covering(payload)
+        internals = payload.get("internals")
+        qp_path = _float(internals.get("qp_status")) if isinstance(internals, Mapping) else None
+        if qp_path is not None and not layout.qp:
+            layout = dataclasses.replace(layout, qp=True)
         self._set_layout(layout)
         t = _float(payload.get("t"))
         k = payload.get("k")
@@ -373,6 +400,8 @@ class Dashboard:
             if self._controller is not None:
                 self._log_event(f"controller {self._controller} → {controller}", "INFO")
             self._controller = controller
+        if qp_path is not None:
+            self._qp_path_now(int(qp_path))
         program = payload.get("program")
         text = None if program is None else json.dumps(program, sort_keys=True, default=str)
         if text != self._program:
@@ -419,6 +448,15 @@ class Dashboard:
         self._log_event("service alive" if alive else "service gone", "INFO" if alive else "WARN")
 
     # -- helpers
+
+    def _qp_path_now(self, path: int) -> None:
+        """The QP path as a series; a change of path (or a first tick off the hard
+        path) in the event log."""
+        self.rec.log("/controller/qp_status", rr.Scalars(float(path)))
+        if path != self._qp_path and (self._qp_path is not None or path != 0):
+            _, level, text = QP_PATHS.get(path, ("", "WARN", f"QP path {path}"))
+            self._log_event(text, level)
+        self._qp_path = path
 
     def _log_event(self, text: str, level: str) -> None:
         self.rec.log("/events", rr.TextLog(text, level=level))

@@ -464,6 +464,58 @@ def test_alarms_from_status_and_telemetry_are_raised_and_cleared_once(tmp_path: 
     ]
 
 
+def test_a_constrained_controller_s_qp_path_is_a_series_and_its_changes_events(
+    tmp_path: Path,
+) -> None:
+    # controllers/qp.py: qp_status 0 solved, 1 softened, 2 fallback, in the internals.
+    meta = records.Meta("m", "min", 0.2, ("humidity", "temperature"), ("hum", "heat"))
+
+    def tel(k: int, internals: dict[str, float]) -> dict[str, Any]:
+        return {
+            "schema": records.TELEMETRY_SCHEMA,
+            "k": k,
+            "t": 0.2 * k,
+            "y": [50.0, 25.0],
+            "internals": internals,
+        }
+
+    plain = [tel(k, {"u_c_1": 0.5}) for k in range(2)]
+    path = [0, 0, 1, 1, 0, 2, 0]
+    constrained = [tel(2 + k, {"qp_status": float(p), "qp_iter": 1.0}) for k, p in enumerate(path)]
+    rrd = _save(tmp_path, [records.config(meta, {}), *plain, *constrained])
+    assert [(k, v) for k, _, _, v in rrd.scalars("/controller/qp_status")] == [
+        (2 + k, float(p)) for k, p in enumerate(path)
+    ]
+    assert [(lvl, text) for _, lvl, text in rrd.texts("/events")] == [
+        ("WARN", "QP infeasible: output limits softened"),
+        ("INFO", "QP solved with every limit hard"),
+        ("WARN", "QP fallback: the unconstrained move, clipped to the input limits"),
+        ("INFO", "QP solved with every limit hard"),
+    ]
+    # The blueprint is sent again with the QP plot once a sample reports a path.
+    assert "QP path (0 solved, 1 softened, 2 fallback)" in _view_names(tmp_path / "x.rrd")
+
+
+def _view_names(path: Path) -> set[str]:
+    """The display names of the views of every blueprint the recording holds."""
+    reader = RrdReader(path)
+    return {
+        name
+        for store in reader.blueprints()
+        for rows in _rows(reader.stream(store=store)).values()
+        for row in rows
+        for name in row.get("ViewBlueprint:display_name") or ()
+    }
+
+
+def test_no_qp_path_plot_for_a_controller_without_one(run: Run, tmp_path: Path) -> None:
+    rrd = _save(tmp_path, [run.config, *run.telemetry[:5]])
+    assert rrd.scalars("/controller/qp_status") == []
+    names = _view_names(tmp_path / "x.rrd")
+    assert "duty: requested and applied" in names
+    assert not any(n.startswith("QP path") for n in names)
+
+
 def test_unknown_payloads_are_ignored(tmp_path: Path) -> None:
     path = tmp_path / "x.rrd"
     with Viewer(Output("save", path=path)) as viewer:
