@@ -196,7 +196,7 @@ def _make_gpc(
         info = dict(qd.as_dict(), type="gpc", constrained=True, constraints=_described(limits))
         return gpc_mr.GpcMrQp(qd, ts, limits), info
     d = gpc.design(g.num, g.den, g.delay, horizon=s.horizon, control_horizon=nu, lam=lam)
-    return gpc.Gpc(d, ts, float(u_min[0]), float(u_max[0])), d.as_dict()
+    return gpc.Gpc(d, ts, float(u_min[0]), float(u_max[0])), dict(d.as_dict(), constrained=False)
 
 
 def _make_gpc_dtc(
@@ -217,7 +217,7 @@ def _make_gpc_dtc(
     )
     limits = _qp_limits(s, model, u_min, u_max)
     if limits is None:
-        return gpc_dtc.GpcDtc(d, ts, u_min, u_max), d.as_dict()
+        return gpc_dtc.GpcDtc(d, ts, u_min, u_max), dict(d.as_dict(), constrained=False)
     info = dict(d.as_dict(), constrained=True, constraints=_described(limits))
     return gpc_dtc.GpcDtcQp(d, ts, limits), info
 
@@ -284,8 +284,8 @@ def _make_gpc_mr(
     limits = _qp_limits(s, model, u_min, u_max)
     if limits is None:
         # CONTRACT.md §2: no limits, the saturation-aware unconstrained law (6.25).
-        return gpc_mr.GpcMr(d, ts, u_min, u_max), info
-    info["constraints"] = _described(limits)
+        return gpc_mr.GpcMr(d, ts, u_min, u_max), dict(info, constrained=False)
+    info.update(constrained=True, constraints=_described(limits))
     return gpc_mr.GpcMrQp(d, ts, limits), info
 
 

@@ -165,3 +165,163 @@ def test_bad_limits_of_the_gpc_dtc_are_refused_in_one_line(
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
     assert str(cfg) in err and "controller" in err and message in err, err
+
+
+# ------------------------------------------------------ every type, SISO and MIMO, both forms
+
+SISO_MODEL = """
+time_unit = "min"
+sample_time = 0.2
+[model]
+num = [23.66]
+den = [36.71, 1.0]
+delay = 1.86
+[plant]
+num = [23.66]
+den = [36.71, 1.0]
+delay = 1.86
+y0 = 20.7
+[scenario]
+duration = 400.0
+setpoint = [[0.0, 20.7], [1.0, 24.0]]
+input_disturbance = [[70.0, -0.03]]
+"""
+
+TISO_MODEL = """
+time_unit = "min"
+sample_time = 0.2
+[model]
+num = [[[23.66], [-1.123]]]
+den = [[[36.71, 1.0], [2.829, 1.0]]]
+delay = [[1.86, 0.0]]
+[scenario]
+duration = 150.0
+setpoint = [[0.0, 0.0], [1.0, 4.0]]
+input_disturbance = [[80.0, [-0.03, 0.0]]]
+"""
+
+MIMO_MODEL = """
+time_unit = "min"
+sample_time = 0.2
+[model]
+num = [[[10.6], [-7.099]], [[-1.123], [23.66]]]
+den = [[[2.738, 1.0], [6.482, 1.0]], [[2.829, 1.0], [36.71, 1.0]]]
+delay = [[0.22, 0.13], [0.0, 1.86]]
+[scenario]
+duration = 450.0
+setpoint = [[0.0, [0.0, 0.0]], [1.0, [5.0, 0.0]], [40.0, [5.0, 3.0]]]
+input_disturbance = [[90.0, [0.0, -0.03]]]
+"""
+
+CONTROLLERS = {
+    "gpc": 'type = "gpc"\nhorizon = 20\ncontrol_horizon = 3\nlambda = 0.5\n',
+    "gpc-dtc-siso": 'type = "gpc-dtc"\nhorizon = [10]\nbeta = [0.9]\n',
+    "gpc-dtc": 'type = "gpc-dtc"\nhorizon = [6, 10]\nbeta = [0.9, 0.9]\nlambda = 0.0\n',
+    "gpc-mr": 'type = "gpc-mr"\nhorizon = 20\ncontrol_horizon = 10\nr1 = 0.5\nr2 = 0.1\n',
+}
+MODELS = {"gpc": SISO_MODEL, "gpc-dtc-siso": SISO_MODEL, "gpc-dtc": MIMO_MODEL}
+MODELS["gpc-mr"] = TISO_MODEL
+LIMITS = {
+    "gpc": "u_min = 0.0\nu_max = 1.0\ndu_max = 0.05\n",
+    "gpc-dtc-siso": "u_min = 0.0\nu_max = 1.0\ny_max = 24.05\n",
+    "gpc-dtc": "u_min = [0.0, 0.0]\nu_max = [1.0, 1.0]\ndu_max = [0.1, 0.05]\n",
+    "gpc-mr": "u_min = [0.0, 0.0]\nu_max = [1.0, 1.0]\ndu_max = [0.05, 0.05]\n",
+}
+
+
+def _config(tmp: Path, kind: str, extra: str) -> Path:
+    model = MODELS[kind]
+    head, _, scenario = model.partition("[scenario]")
+    cfg = tmp / f"{kind}.toml"
+    cfg.write_text(
+        f"{head}[controller]\n{CONTROLLERS[kind]}{extra}[scenario]{scenario}", encoding="utf-8"
+    )
+    return cfg
+
+
+@pytest.mark.parametrize("constrained", [False, True], ids=["unconstrained", "constrained"])
+@pytest.mark.parametrize("kind", list(CONTROLLERS))
+def test_every_predictive_type_runs_from_the_command_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], kind: str, constrained: bool
+) -> None:
+    """CONTRACT.md §2: the limits choose the form; both track the last set-point with zero
+    error after an input disturbance, and the constrained one keeps its limits. (The
+    GPC-DTC keeps the chamber's 36.7 min pole in C: it rejects a load that slowly, hence
+    the long runs.)"""
+    cfg = _config(tmp_path, kind, LIMITS[kind] if constrained else "")
+    assert cli.main(["design", str(cfg), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["type"] == kind.removesuffix("-siso")
+    assert d["constrained"] is constrained
+    metrics, rows = _simulate(cfg, tmp_path, capsys)
+    assert metrics["stable"]
+    last = rows[-1]
+    r_keys = [k for k in last if k.startswith("r")]
+    y_keys = [k for k in last if k.startswith("y") and not k.startswith("ym")]
+    for rk, yk in zip(r_keys, y_keys, strict=True):
+        assert float(last[yk]) == pytest.approx(float(last[rk]), abs=2e-3), (rk, yk)
+    u = np.array([[float(r[k]) for k in r if k.startswith("u")] for r in rows])
+    if constrained:
+        assert np.all((u >= 0.0) & (u <= 1.0))
+        if "du_max" in LIMITS[kind]:
+            assert np.max(np.abs(np.diff(u, axis=0))) <= 0.1 + 1e-9
+        if kind == "gpc-dtc-siso":
+            assert max(float(r["y"]) for r in rows) <= 24.05 + 1e-6
+
+
+@pytest.mark.parametrize(
+    ("kind", "extra", "message"),
+    [
+        ("gpc", "", "horizon = N"),  # replaced below: horizon as a list
+        ("gpc-dtc", "", "gpc-dtc needs beta"),
+        ("gpc-dtc", "beta = [1.0, 0.5]\n", "beta must lie in (-1, 1)"),
+        ("gpc-dtc", "horizon = [6]\n", "horizon needs one p_i per output (2)"),
+        ("gpc-dtc", "lambda = -1.0\n", "lambda must be finite and >= 0"),
+        ("gpc-mr", "", "gpc-mr needs r2 > 0"),
+        ("gpc", "y_max = [1.0, 2.0]\n", "y_max needs one value per output (gpc has one)"),
+        ("gpc", "r1 = 0.5\n", "r1 is a key of type 'gpc-mr'"),
+        ("gpc-dtc", "q = 2.0\n", "q is a key of type 'gpc-mr'"),
+        ("gpc-mr", "beta = [0.5]\n", "beta is a key of type 'gpc-dtc'"),
+    ],
+)
+def test_bad_predictive_keys_are_refused_in_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], kind: str, extra: str, message: str
+) -> None:
+    cfg = _config(tmp_path, kind, "")
+    text = cfg.read_text(encoding="utf-8")
+    if message == "horizon = N":
+        text = text.replace("horizon = 20\n", "horizon = [20]\n")
+    elif message == "gpc-dtc needs beta":
+        text = text.replace("beta = [0.9, 0.9]\n", "")
+    elif message == "gpc-mr needs r2 > 0":
+        text = text.replace("r2 = 0.1\n", "")
+    else:
+        # The key replaces any line of the section that sets it.
+        key = extra.split(" =")[0]
+        lines = [ln for ln in text.splitlines(keepends=True) if not ln.startswith(f"{key} =")]
+        at = lines.index("[controller]\n") + 1
+        text = "".join([*lines[:at], extra, *lines[at:]])
+    cfg.write_text(text, encoding="utf-8")
+    for command in (["check-config", str(cfg)], ["simulate", str(cfg), "--json"]):
+        assert cli.main(command) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1, err
+        assert str(cfg) in err and "controller" in err and message in err, err
+
+
+@pytest.mark.parametrize(
+    ("kind", "model", "message"),
+    [
+        ("gpc", MIMO_MODEL, "gpc controls one input and one output"),
+        ("gpc-mr", MIMO_MODEL, "gpc-mr controls one output with two inputs"),
+    ],
+)
+def test_a_predictive_type_on_the_wrong_model_shape_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], kind: str, model: str, message: str
+) -> None:
+    head, _, scenario = model.partition("[scenario]")
+    cfg = tmp_path / "wrong.toml"
+    cfg.write_text(f"{head}[controller]\n{CONTROLLERS[kind]}[scenario]{scenario}", encoding="utf-8")
+    assert cli.main(["simulate", str(cfg), "--json"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(cfg) in err and message in err, err
