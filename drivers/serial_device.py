@@ -3,8 +3,9 @@ reconnect (drivers.serial_link), the open/close life cycle and the safe-off book
 
 A device driver adds its command set: ``_handshake(attempts)`` (identify the device, fail
 early with a ``HandshakeError`` naming the port), ``_outputs_off_checked()`` (drive every
-output off and confirm it), ``_reconnect()`` (what a reconnect attempt does), and the
-Driver protocol's ``read``, ``write`` and ``safe``.
+output off and confirm it), ``_reconnect()`` (what a reconnect attempt does),
+``_identity()`` (what ``status`` says of the device), and the Driver protocol's ``read``,
+``write`` and ``safe``.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import numpy as np
 
 from drivers.base import DriverClosedError, Reading, Vec
 from drivers.faults import DriverFault, HandshakeError
-from drivers.serial_link import ErrorBook, LinkSupervisor, ReconnectPolicy
+from drivers.serial_link import ErrorBook, LinkState, LinkSupervisor, ReconnectPolicy
 from drivers.serial_port import (
     LineOverflow,
     LineTimeout,
@@ -74,6 +75,9 @@ class SerialDevice:
     def _reconnect(self) -> None:
         raise NotImplementedError
 
+    def _identity(self) -> dict[str, object]:
+        raise NotImplementedError
+
     def safe(self) -> None:
         raise NotImplementedError
 
@@ -113,6 +117,20 @@ class SerialDevice:
         """The duties the device last confirmed (a copy)."""
         return self._applied.copy()
 
+    def status(self) -> dict[str, object]:
+        """Link and error counters for telemetry (configuration-like, not per sample)."""
+        return {
+            "port": self.port,
+            **self._identity(),
+            "link": self.link.state.value,
+            "losses": self.link.losses,
+            "reconnects": self.link.reconnects,
+            "errors": dict(self.errors.counts),
+            "last_error": self.errors.last_error,
+            "fault": self.link.fault_reason,
+            "safe_failures": self.safe_failures,
+        }
+
     # ------------------------------------------------------------------ helpers
 
     def _require_open(self, what: str) -> None:
@@ -130,6 +148,31 @@ class SerialDevice:
         except DriverFault:
             self.safe()
             raise
+
+    def _safe_begins(self, not_open: str) -> bool:
+        """The book-keeping every ``safe`` starts with; False when the port is not open,
+        so there is nothing to send: never opened or closed normally, nothing of ours is
+        powered; lost, that is recorded as a failure (``not_open`` says what still holds)."""
+        self.safe_calls += 1
+        self._applied[:] = 0.0
+        if self._t.is_open:
+            return True
+        if self.link.state in (LinkState.DOWN, LinkState.FAILED):
+            self._record_safe_failure(f"port not open; nothing sent{not_open}")
+        return False
+
+    def _ask(self, line: str, what: str) -> bytes | None:
+        """One handshake request and its reply line; None (counted) when the reply timed
+        out or overflowed, so the caller asks again."""
+        self._t.flush_input()
+        self._t.send_line(line)
+        try:
+            return self._t.read_line(self.reply_timeout_s)
+        except LineTimeout as exc:
+            self.errors.reject("partial" if exc.partial else "timeout", f"{what}: {exc}")
+        except LineOverflow as exc:
+            self.errors.reject("garbage", f"{what}: {exc}")
+        return None
 
     def _record_safe_failure(self, why: str) -> None:
         self.safe_failures += 1

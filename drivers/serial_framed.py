@@ -324,13 +324,8 @@ class FramedBoardDriver(SerialDevice):
         return self._applied.copy()
 
     def safe(self) -> None:
-        self.safe_calls += 1
         # The board's watchdog turns the outputs off if OFF never reaches it.
-        self._applied[:] = 0.0
-        if not self._t.is_open:
-            # Never opened or closed normally: nothing of ours is powered. Lost: say so.
-            if self.link.state in (LinkState.DOWN, LinkState.FAILED):
-                self._record_safe_failure("port not open; nothing sent (board watchdog applies)")
+        if not self._safe_begins(" (board watchdog applies)"):
             return
         why = "no attempt"
         for _ in range(self.bad_frame_limit):
@@ -358,18 +353,8 @@ class FramedBoardDriver(SerialDevice):
             raise ValueError(f"the chamber board takes 2 duties, got {duty.size}")
         return np.round(np.clip(np.where(np.isnan(duty), 0.0, duty), 0.0, 1.0), 4)
 
-    def status(self) -> dict[str, object]:
-        return {
-            "port": self.port,
-            "board": None if self.board is None else vars(self.board),
-            "link": self.link.state.value,
-            "losses": self.link.losses,
-            "reconnects": self.link.reconnects,
-            "errors": dict(self.errors.counts),
-            "last_error": self.errors.last_error,
-            "fault": self.link.fault_reason,
-            "safe_failures": self.safe_failures,
-        }
+    def _identity(self) -> dict[str, object]:
+        return {"board": None if self.board is None else vars(self.board)}
 
     # ------------------------------------------------------------------ internals
 
@@ -393,15 +378,8 @@ class FramedBoardDriver(SerialDevice):
 
     def _handshake(self, attempts: int) -> None:
         for _ in range(attempts):
-            self._t.flush_input()
-            self._t.send_line(format_frame("ID"))
-            try:
-                raw = self._t.read_line(self.reply_timeout_s)
-            except LineTimeout as exc:
-                self.errors.reject("partial" if exc.partial else "timeout", f"ID: {exc}")
-                continue
-            except LineOverflow as exc:
-                self.errors.reject("garbage", f"ID: {exc}")
+            raw = self._ask(format_frame("ID"), "ID")
+            if raw is None:
                 continue
             try:
                 f = parse_frame(raw)

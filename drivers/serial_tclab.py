@@ -155,14 +155,9 @@ class TclabDriver(SerialDevice):
         return self._applied.copy()
 
     def safe(self) -> None:
-        self.safe_calls += 1
         # Any command reaching the firmware turns the heaters off (X by name, anything
         # garbled as an unknown command), and a kit that lost its link lost its power.
-        self._applied[:] = 0.0
-        if not self._t.is_open:
-            # Never opened or closed normally: nothing of ours is powered. Lost: say so.
-            if self.link.state in (LinkState.DOWN, LinkState.FAILED):
-                self._record_safe_failure("port not open; nothing sent")
+        if not self._safe_begins(""):
             return
         try:
             self._t.flush_input()
@@ -194,33 +189,15 @@ class TclabDriver(SerialDevice):
             self._applied[:] = 0.0
         return self._applied.copy()
 
-    def status(self) -> dict[str, object]:
-        """Link and error counters for telemetry (configuration-like, not per sample)."""
-        return {
-            "port": self.port,
-            "firmware": self.firmware,
-            "link": self.link.state.value,
-            "losses": self.link.losses,
-            "reconnects": self.link.reconnects,
-            "errors": dict(self.errors.counts),
-            "last_error": self.errors.last_error,
-            "fault": self.link.fault_reason,
-            "safe_failures": self.safe_failures,
-        }
+    def _identity(self) -> dict[str, object]:
+        return {"firmware": self.firmware}
 
     # ------------------------------------------------------------------ internals
 
     def _handshake(self, attempts: int) -> None:
         for _ in range(attempts):
-            self._t.flush_input()
-            self._t.send_line("VER")
-            try:
-                raw = self._t.read_line(self.reply_timeout_s)
-            except LineTimeout as exc:
-                self.errors.reject("partial" if exc.partial else "timeout", f"VER: {exc}")
-                continue
-            except LineOverflow as exc:
-                self.errors.reject("garbage", f"VER: {exc}")
+            raw = self._ask("VER", "VER")
+            if raw is None:
                 continue
             text = raw.decode("ascii", "replace").strip()
             if text.startswith(VERSION_PREFIX):
