@@ -25,3 +25,9 @@ class Controller(Protocol):
     def step(self, r: Vec, y: Vec, u_applied: Vec) -> Vec: ...
 
     def snapshot(self) -> Mapping[str, float]: ...
+
+
+def channel_keys(name: str, count: int) -> list[str]:
+    """Snapshot keys of a quantity per channel: ``name`` for one channel, ``name_1`` ..
+    ``name_<count>`` for several (how chamber/loop.py and the telemetry read them)."""
+    return [name] if count == 1 else [f"{name}_{i + 1}" for i in range(count)]

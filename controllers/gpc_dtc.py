@@ -58,6 +58,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from controllers import carima, poly
+from controllers.base import channel_keys
 from controllers.qp import AffineQp, Limits
 
 Array = np.ndarray
@@ -476,8 +477,8 @@ class GpcDtc:
         self._uc = np.zeros(m)
         self._pred = np.zeros(n)
         self._siso = n == 1 and m == 1
-        self._uc_keys = ["u_c"] if m == 1 else [f"u_c_{j + 1}" for j in range(m)]
-        self._pred_keys = ["y_pred"] if n == 1 else [f"y_pred_{i + 1}" for i in range(n)]
+        self._uc_keys = channel_keys("u_c", m)
+        self._pred_keys = channel_keys("y_pred", n)
         self.reset(np.zeros(n), np.clip(np.zeros(m), lo, hi))
 
     def reset(self, y0: Array, u0: Array) -> None:
@@ -637,11 +638,11 @@ class GpcDtcQp:
         )
         self.qp = self._core.qp
         nx, m, n = d.model.nx, d.m, d.n
-        self._nx = nx
-        self._ia1, self._iy, self._ir = nx + m, nx + 2 * m, nx + 2 * m + n
-        self._u_keys = ["u_c"] if m == 1 else [f"u_c_{j + 1}" for j in range(m)]
-        self._unc_keys = ["u_unc"] if m == 1 else [f"u_unc_{j + 1}" for j in range(m)]
-        self._pred_keys = ["y_pred"] if n == 1 else [f"y_pred_{i + 1}" for i in range(n)]
+        # The slots of z = [x̄_(k-1); a_(k-2); a_(k-1); y_k; r_k; 1] a tick fills.
+        self._s_u = slice(nx + m, nx + 2 * m)
+        self._s_y = slice(nx + 2 * m, nx + 2 * m + n)
+        self._s_r = slice(nx + 2 * m + n, nx + 2 * m + 2 * n)
+        self._pred_keys = channel_keys("y_pred", n)
         self.reset(np.zeros(n), np.clip(np.zeros(m), limits.u_min, limits.u_max))
 
     def reset(self, y0: Array, u0: Array) -> None:
@@ -656,9 +657,9 @@ class GpcDtcQp:
     def step(self, r: Array, y: Array, u_applied: Array) -> Array:
         core = self._core
         z = core.z
-        z[self._ia1 : self._iy] = u_applied
-        z[self._iy : self._ir] = y
-        z[self._ir : -1] = r
+        z[self._s_u] = u_applied
+        z[self._s_y] = y
+        z[self._s_r] = r
         return np.array(core.step(np.asarray(u_applied, dtype=float).tolist()))
 
     def problem(self) -> tuple[Array, Array, Array, Array, Array, int]:
@@ -672,7 +673,7 @@ class GpcDtcQp:
         return (None if plan is None else plan.copy()), f
 
     def snapshot(self) -> Mapping[str, float]:
-        snap = self._core.snapshot(self._u_keys, self._unc_keys)
+        snap = self._core.snapshot()
         snap.update(zip(self._pred_keys, self._core.extra.tolist(), strict=True))
         return snap
 

@@ -74,6 +74,7 @@ from typing import Any
 import numpy as np
 
 from controllers import poly
+from controllers.base import channel_keys
 from controllers.qp import AffineQp, Limits
 
 Array = np.ndarray
@@ -564,7 +565,7 @@ class GpcMr(_Observer):
         self._t = np.ascontiguousarray(np.vstack([d.s_z, d.u_z, d.e_z[None, :]]))
         self._n_s = n
         self._req = np.zeros(d.m)
-        self._keys = ["u_c"] if d.m == 1 else [f"u_c_{j + 1}" for j in range(d.m)]
+        self._keys = channel_keys("u_c", d.m)
         self.reset(np.zeros(1), np.zeros(d.m))
 
     def reset(self, y0: Array, u0: Array) -> None:
@@ -656,8 +657,6 @@ class GpcMrQp(_Observer):
         self._s_u = slice(self._iu, self._iy)
         self._s_y = slice(self._iy, self._ir)
         self._s_r = slice(self._ir, self._ir + 1)
-        self._keys = ["u_c"] if m == 1 else [f"u_c_{j + 1}" for j in range(m)]
-        self._unc_keys = ["u_unc"] if m == 1 else [f"u_unc_{j + 1}" for j in range(m)]
         self.reset(np.zeros(1), np.clip(np.zeros(m), limits.u_min, limits.u_max))
 
     def reset(self, y0: Array, u0: Array) -> None:
@@ -685,7 +684,7 @@ class GpcMrQp(_Observer):
         return (None if plan is None else plan.copy()), self.design.f @ self.state()
 
     def snapshot(self) -> Mapping[str, float]:
-        snap = self._core.snapshot(self._keys, self._unc_keys)
+        snap = self._core.snapshot()
         snap["e"] = float(self._core.extra[0])
         return snap
 

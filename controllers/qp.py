@@ -55,6 +55,8 @@ from dataclasses import dataclass
 import daqp
 import numpy as np
 
+from controllers.base import channel_keys
+
 Array = np.ndarray
 
 # DAQP's constraint-sense bits and exit flags (daqp/include/constants.h).
@@ -601,6 +603,9 @@ class AffineQp:
         )
         self._i1 = i1
         self._cur = 0
+        m = u_prev_z.shape[0]
+        self._u_keys = channel_keys("u_c", m)
+        self._unc_keys = channel_keys("u_unc", m)
         self.z: Array = self._views[0][0]
         self.u: list[float] = []
 
@@ -707,11 +712,12 @@ class AffineQp:
         self.u = u
         return u
 
-    def snapshot(self, u_keys: Sequence[str], unc_keys: Sequence[str]) -> dict[str, float]:
-        """The move as ``u_keys``, the unconstrained move as ``unc_keys``, and the path."""
+    def snapshot(self) -> dict[str, float]:
+        """The move as ``u_c`` (``u_c_j``), the unconstrained move as ``u_unc`` (``u_unc_j``)
+        and the path."""
         q = self.qp
-        snap = {k: float(v) for k, v in zip(u_keys, self.u, strict=True)}
-        snap.update(zip(unc_keys, self.unc.tolist(), strict=True))
+        snap = {k: float(v) for k, v in zip(self._u_keys, self.u, strict=True)}
+        snap.update(zip(self._unc_keys, self.unc.tolist(), strict=True))
         snap["qp_status"] = float(q.status)
         snap["qp_iter"] = float(q.iterations)
         snap["qp_exitflag"] = float(q.exitflag)
