@@ -14,7 +14,8 @@ from chamber import cli
 
 DEPLOY = Path(__file__).resolve().parent.parent / "deploy"
 
-GPC_LIMITED = """
+# The chamber's temperature alone, P22 of (5.38), minutes; the plant at rest at 20.7 °C.
+SISO_HEAD = """
 time_unit = "min"
 sample_time = 0.2
 [model]
@@ -26,7 +27,11 @@ num = [23.66]
 den = [36.71, 1.0]
 delay = 1.86
 y0 = 20.7
-[controller]
+"""
+
+GPC_LIMITED = (
+    SISO_HEAD
+    + """[controller]
 type = "gpc"
 horizon = 20
 control_horizon = 5
@@ -39,6 +44,7 @@ y_max = 26.2
 duration = 100.0
 setpoint = [[0.0, 20.7], [1.0, 26.0]]
 """
+)
 
 
 def _simulate(path: Path, tmp: Path, capsys: pytest.CaptureFixture[str]) -> tuple[dict, list]:
@@ -169,23 +175,14 @@ def test_bad_limits_of_the_gpc_dtc_are_refused_in_one_line(
 
 # ------------------------------------------------------ every type, SISO and MIMO, both forms
 
-SISO_MODEL = """
-time_unit = "min"
-sample_time = 0.2
-[model]
-num = [23.66]
-den = [36.71, 1.0]
-delay = 1.86
-[plant]
-num = [23.66]
-den = [36.71, 1.0]
-delay = 1.86
-y0 = 20.7
-[scenario]
+SISO_MODEL = (
+    SISO_HEAD
+    + """[scenario]
 duration = 400.0
 setpoint = [[0.0, 20.7], [1.0, 24.0]]
 input_disturbance = [[70.0, -0.03]]
 """
+)
 
 TISO_MODEL = """
 time_unit = "min"
@@ -270,37 +267,35 @@ def test_every_predictive_type_runs_from_the_command_line(
 
 
 @pytest.mark.parametrize(
-    ("kind", "extra", "message"),
+    ("kind", "key", "value", "message"),
     [
-        ("gpc", "", "horizon = N"),  # replaced below: horizon as a list
-        ("gpc-dtc", "", "gpc-dtc needs beta"),
-        ("gpc-dtc", "beta = [1.0, 0.5]\n", "beta must lie in (-1, 1)"),
-        ("gpc-dtc", "horizon = [6]\n", "horizon needs one p_i per output (2)"),
-        ("gpc-dtc", "lambda = -1.0\n", "lambda must be finite and >= 0"),
-        ("gpc-mr", "", "gpc-mr needs r2 > 0"),
-        ("gpc", "y_max = [1.0, 2.0]\n", "y_max needs one value per output (gpc has one)"),
-        ("gpc", "r1 = 0.5\n", "r1 is a key of type 'gpc-mr'"),
-        ("gpc-dtc", "q = 2.0\n", "q is a key of type 'gpc-mr'"),
-        ("gpc-mr", "beta = [0.5]\n", "beta is a key of type 'gpc-dtc'"),
+        ("gpc", "horizon", "[20]", "horizon = N"),
+        ("gpc-dtc", "beta", None, "gpc-dtc needs beta"),
+        ("gpc-dtc", "beta", "[1.0, 0.5]", "beta must lie in (-1, 1)"),
+        ("gpc-dtc", "horizon", "[6]", "horizon needs one p_i per output (2)"),
+        ("gpc-dtc", "lambda", "-1.0", "lambda must be finite and >= 0"),
+        ("gpc-mr", "r2", None, "gpc-mr needs r2 > 0"),
+        ("gpc", "y_max", "[1.0, 2.0]", "y_max needs one value per output (gpc has one)"),
+        ("gpc", "r1", "0.5", "r1 is a key of type 'gpc-mr'"),
+        ("gpc-dtc", "q", "2.0", "q is a key of type 'gpc-mr'"),
+        ("gpc-mr", "beta", "[0.5]", "beta is a key of type 'gpc-dtc'"),
     ],
 )
 def test_bad_predictive_keys_are_refused_in_one_line(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str], kind: str, extra: str, message: str
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    kind: str,
+    key: str,
+    value: str | None,
+    message: str,
 ) -> None:
+    # The [controller] key is set to the bad value (None: taken out).
     cfg = _config(tmp_path, kind, "")
-    text = cfg.read_text(encoding="utf-8")
-    if message == "horizon = N":
-        text = text.replace("horizon = 20\n", "horizon = [20]\n")
-    elif message == "gpc-dtc needs beta":
-        text = text.replace("beta = [0.9, 0.9]\n", "")
-    elif message == "gpc-mr needs r2 > 0":
-        text = text.replace("r2 = 0.1\n", "")
-    else:
-        # The key replaces any line of the section that sets it.
-        key = extra.split(" =")[0]
-        lines = [ln for ln in text.splitlines(keepends=True) if not ln.startswith(f"{key} =")]
-        at = lines.index("[controller]\n") + 1
-        text = "".join([*lines[:at], extra, *lines[at:]])
+    lines = cfg.read_text(encoding="utf-8").splitlines(keepends=True)
+    lines = [ln for ln in lines if not ln.startswith(f"{key} =")]
+    if value is not None:
+        lines.insert(lines.index("[controller]\n") + 1, f"{key} = {value}\n")
+    text = "".join(lines)
     cfg.write_text(text, encoding="utf-8")
     for command in (["check-config", str(cfg)], ["simulate", str(cfg), "--json"]):
         assert cli.main(command) == 2
