@@ -25,7 +25,6 @@ import itertools
 import json
 import math
 import os
-import queue
 import re
 import signal
 import subprocess
@@ -40,6 +39,7 @@ from typing import Any, Literal
 import numpy as np
 import pytest
 from nidaqmx.errors import DaqError, DaqNotFoundError, DaqReadError
+from proc_lines import ProcLines
 
 from chamber import app, config, service
 from chamber.clock import VirtualClock
@@ -997,35 +997,6 @@ def _env() -> dict[str, str]:
     return env
 
 
-class _Lines:
-    """A subprocess's stdout, read on a thread so the test can wait with a timeout."""
-
-    def __init__(self, proc: subprocess.Popen[str]) -> None:
-        self.q: queue.Queue[str | None] = queue.Queue()
-        assert proc.stdout is not None
-        stream = proc.stdout
-
-        def pump() -> None:
-            for line in stream:
-                self.q.put(line)
-            self.q.put(None)
-
-        threading.Thread(target=pump, daemon=True).start()
-
-    def wait_for(self, n: int, timeout: float) -> list[str]:
-        got: list[str] = []
-        end = time.monotonic() + timeout
-        while len(got) < n:
-            try:
-                line = self.q.get(timeout=max(end - time.monotonic(), 0.01))
-            except queue.Empty:
-                break
-            if line is None:
-                break
-            got.append(line)
-        return got
-
-
 @contextlib.contextmanager
 def _chamber(*args: str) -> Iterator[subprocess.Popen[str]]:
     proc = subprocess.Popen(
@@ -1112,8 +1083,10 @@ def _tick_rows(stdout: str) -> list[dict[str, str]]:
 def test_sigterm_stops_a_running_service_cleanly(tmp_path: Path) -> None:
     cfg = _service_config(tmp_path)
     with _chamber(str(cfg), "--speed", "200") as proc:
-        lines = _Lines(proc)
-        got = lines.wait_for(1 + 5, timeout=PROC_TIMEOUT_S)  # the header and five ticks
+        lines = ProcLines(proc)
+        got = lines.collect(
+            lambda got: len(got) >= 1 + 5, timeout=PROC_TIMEOUT_S
+        )  # the header and five ticks
         assert len(got) == 6, got
         sent = time.monotonic()
         proc.send_signal(signal.SIGTERM)

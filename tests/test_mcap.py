@@ -11,13 +11,11 @@ from __future__ import annotations
 import errno
 import json
 import os
-import queue
 import re
 import shutil
 import signal
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -28,6 +26,7 @@ import pytest
 from google.protobuf import descriptor_pb2
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
+from proc_lines import ProcLines
 
 from chamber import app, cli, logtools, service
 from chamber.clock import VirtualClock
@@ -676,45 +675,6 @@ loop.run()
 """
 
 
-class _Lines:
-    """A subprocess's stdout lines, read on a thread."""
-
-    def __init__(self, proc: subprocess.Popen[str]) -> None:
-        self.q: queue.Queue[str | None] = queue.Queue()
-        assert proc.stdout is not None
-        stream = proc.stdout
-
-        def pump() -> None:
-            for line in stream:
-                self.q.put(line)
-            self.q.put(None)
-
-        threading.Thread(target=pump, daemon=True).start()
-
-    def collect(self, until: Callable[[list[str]], bool], timeout: float) -> list[str]:
-        got: list[str] = []
-        end = time.monotonic() + timeout
-        while not until(got) and time.monotonic() < end:
-            try:
-                line = self.q.get(timeout=0.05)
-            except queue.Empty:
-                continue
-            if line is None:
-                break
-            got.append(line)
-        return got
-
-    def rest(self, timeout: float) -> list[str]:
-        got: list[str] = []
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            line = self.q.get(timeout=max(end - time.monotonic(), 0.01))
-            if line is None:
-                break
-            got.append(line)
-        return got
-
-
 def _kill_after(cmd: list[str], ready: Callable[[list[str]], bool], run_s: float) -> list[str]:
     """Start cmd, wait until ready(lines) and run_s more seconds, SIGKILL it; all its lines."""
     proc = subprocess.Popen(
@@ -726,7 +686,7 @@ def _kill_after(cmd: list[str], ready: Callable[[list[str]], bool], run_s: float
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
     try:
-        lines = _Lines(proc)
+        lines = ProcLines(proc)
         got = lines.collect(ready, TIMEOUT_S)
         assert ready(got), (got, proc.poll())
         end = time.monotonic() + run_s

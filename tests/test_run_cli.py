@@ -6,16 +6,15 @@ Every test here is bounded (a few seconds at most, with timeouts) and marked rea
 from __future__ import annotations
 
 import os
-import queue
 import signal
 import subprocess
 import sys
-import threading
 import time
 from importlib import resources
 from pathlib import Path
 
 import pytest
+from proc_lines import ProcLines
 
 CHAMBER = str(Path(sys.executable).with_name("chamber"))
 TIMEOUT_S = 30.0
@@ -78,46 +77,6 @@ def test_run_id_flag_names_the_log(tmp_path: Path) -> None:
     assert len(_tick_lines(proc.stdout)) == 3
 
 
-class _Lines:
-    """Reads a subprocess's stdout on a thread, so the test can wait with a timeout."""
-
-    def __init__(self, proc: subprocess.Popen[str]) -> None:
-        self.q: queue.Queue[str | None] = queue.Queue()
-        assert proc.stdout is not None
-        stream = proc.stdout
-
-        def pump() -> None:
-            for line in stream:
-                self.q.put(line)
-            self.q.put(None)
-
-        threading.Thread(target=pump, daemon=True).start()
-
-    def until(self, pred: object, timeout: float) -> list[str]:
-        got: list[str] = []
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            try:
-                line = self.q.get(timeout=max(end - time.monotonic(), 0.01))
-            except queue.Empty:
-                break
-            if line is None:
-                break
-            got.append(line)
-            if callable(pred) and pred(line):
-                return got
-        raise AssertionError(f"timed out; got {got!r}")
-
-    def rest(self, timeout: float) -> list[str]:
-        got: list[str] = []
-        end = time.monotonic() + timeout
-        while True:
-            line = self.q.get(timeout=max(end - time.monotonic(), 0.01))
-            if line is None:
-                return got
-            got.append(line)
-
-
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_signal_stops_the_demo_cleanly(sig: signal.Signals) -> None:
     proc = subprocess.Popen(
@@ -128,9 +87,9 @@ def test_signal_stops_the_demo_cleanly(sig: signal.Signals) -> None:
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
     try:
-        lines = _Lines(proc)
+        lines = ProcLines(proc)
         # Tick 0 runs at once; the next is 2.4 s away (12 s of chamber time at 5x).
-        before = lines.until(lambda line: line.strip().startswith("0.0 "), timeout=TIMEOUT_S)
+        before = lines.until_line(lambda line: line.strip().startswith("0.0 "), timeout=TIMEOUT_S)
         assert any(line.startswith("chamber demo:") for line in before)
         sent = time.monotonic()
         proc.send_signal(sig)
