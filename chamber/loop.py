@@ -406,13 +406,12 @@ class Loop:
         r = self._setpoint(t, y if valid else self._y_last)
         u_req = self.u_safe
         internals: Mapping[str, float] = {}
-        if degraded:
-            pass
-        elif self.state is State.RUN:
+        powered = not degraded and self.state in (State.RUN, State.MANUAL)
+        if powered and self.state is State.RUN:
             u_req, internals = self._control(t, r, y)
-        elif self.state is State.MANUAL:
+        elif powered:
             u_req = self._manual_u if self._manual_u is not None else self._u_last
-        if not degraded and self.state in (State.RUN, State.MANUAL):
+        if powered:
             u_lim = np.minimum(np.maximum(u_req, self.u_min), self.u_max)
             applied = self._write(u_lim, t)
         else:
