@@ -15,7 +15,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from bench import common, gpc, loop, telemetry
+from bench import common, design, gpc, loop, telemetry
 
 
 def per_call_ns(fn: Callable[[], object], calls: int = 20000, warmup: int = 2000) -> list[float]:
@@ -110,6 +110,7 @@ BENCHES: dict[str, Callable[[], None]] = {"step": bench_step, "sim": bench_sim}
 BENCHES["loop"] = loop.bench_loop
 BENCHES["telemetry"] = telemetry.bench_telemetry
 BENCHES["gpc"] = gpc.bench_gpc
+BENCHES["design"] = design.bench_design
 
 
 def main(argv: list[str]) -> int:

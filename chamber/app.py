@@ -14,9 +14,15 @@ from typing import Any
 
 import numpy as np
 
-from chamber.config import ConfigError, ControllerSection, LoopConfig, ModelSection
+from chamber.config import (
+    ConfigError,
+    ControllerSection,
+    LimitsSection,
+    LoopConfig,
+    ModelSection,
+)
 from chamber.safety import HeaterCheck, SafetyLimits
-from controllers import gpc, gpc_dtc, gpc_mr, pid, sdtc
+from controllers import carima, gpc, gpc_dtc, gpc_mr, pid, sdtc
 from controllers.base import Controller
 from controllers.decentralized import Decentralized
 from controllers.qp import Limits
@@ -25,9 +31,60 @@ from sim_plant.plant import DelayedLinearPlant, MeasurementNoise
 
 Array = np.ndarray
 
+#: [limits] when a caller has no config: the defaults of the table.
+DEFAULT_LIMITS = LimitsSection()
 
-def sample_model(section: ModelSection, ts: float, source: str, key: str) -> lti.DiscreteModel:
-    """The section's model sampled at ts (exact ZOH, fractional delays included)."""
+
+def check_delays(section: ModelSection, ts: float, limit: int, source: str, key: str) -> None:
+    """Refuse a dead time of ``limit`` samples or more (``limits.delay_samples``).
+
+    Done on the section's numbers, before anything is sampled: the sampled model, every
+    design and the plant's input history are at least as long as the dead time in
+    samples, delay / Ts (delay_steps for a discrete model), and a typo there (1e300, or a
+    sample time in the wrong unit) would otherwise surface as an allocation failure.
+    """
+    if section.is_state_space:
+        cells: list[tuple[str, float]] = [("delay", float(section.delay or 0.0))]
+    else:
+        try:
+            _, _, delay = section.matrix()
+        except ValueError as exc:
+            raise ConfigError(source, key, str(exc)) from None
+        name = "delay_steps" if section.domain == "z" else "delay"
+        scalar = not isinstance(
+            section.delay_steps if section.domain == "z" else section.delay, list
+        )
+        cells = [
+            (name if scalar else f"{name}[{i}][{j}]", x)
+            for i, row in enumerate(delay)
+            for j, x in enumerate(row)
+        ]
+    discrete = not section.is_state_space and section.domain == "z"
+    for name, value in cells:
+        samples = value if discrete else value / ts
+        if samples >= limit:
+            how = "" if discrete else f" ({value:g} / sample_time {ts:g})"
+            raise ConfigError(
+                source,
+                f"{key}.{name}",
+                f"a dead time of {samples:.6g} samples{how}; dead times must be shorter "
+                f"than {limit} samples (limits.delay_samples)",
+            )
+
+
+def sample_model(
+    section: ModelSection,
+    ts: float,
+    source: str,
+    key: str,
+    *,
+    delay_limit: int = DEFAULT_LIMITS.delay_samples,
+) -> lti.DiscreteModel:
+    """The section's model sampled at ts (exact ZOH, fractional delays included).
+
+    Its dead times are checked against ``delay_limit`` samples first (``check_delays``).
+    """
+    check_delays(section, ts, delay_limit, source, key)
     try:
         if section.is_state_space:
             assert section.a is not None and section.b is not None and section.c is not None
@@ -90,13 +147,28 @@ class Built:
 
 
 def build_controller(
-    section: ControllerSection, model: lti.DiscreteModel, ts: float, source: str
+    section: ControllerSection,
+    model: lti.DiscreteModel,
+    ts: float,
+    source: str,
+    *,
+    limits: LimitsSection = DEFAULT_LIMITS,
+    key: str = "controller",
+    delay_key: str = "model.delay",
 ) -> tuple[Controller, dict[str, Any], Array, Array]:
+    """The section's controller on ``model``, its design (``design --json``) and limits.
+
+    The design's memory is estimated first and refused over ``limits.memory_mb``
+    (``check_design_size``); ``key`` is where the section sits in the file
+    (``controller``, ``controllers.NAME``) and ``delay_key`` the model's delay key, for
+    the message.
+    """
     m = model.n_inputs
     u_min = _limits(section.u_min, m, -math.inf, "controller.u_min", source)
     u_max = _limits(section.u_max, m, math.inf, "controller.u_max", source)
     if np.any(u_min >= u_max):
         raise ConfigError(source, "controller.u_min", "must be below u_max for every input")
+    check_design_size(section, model, limits.memory_mb, source, key, delay_key)
     factory = _FACTORIES[section.type]
     try:
         ctrl, info = factory(section, model, ts, u_min, u_max)
@@ -289,6 +361,185 @@ def _make_gpc_mr(
     return gpc_mr.GpcMrQp(d, ts, limits), info
 
 
+# ------------------------------------------------------------------ design sizes
+
+_MIB = 1 << 20
+
+#: The longest prediction horizon, in samples. Every predictive design steps through its
+#: whole window (the E_j recursion, the powers H A^j, the Markov parameters: one
+#: interpreter step each), so a horizon of 10^6 that fits in memory (the QP forms are
+#: linear in it) would still take minutes; 10^5 samples is over two days at 2 s, far
+#: longer than any plant here settles.
+MAX_HORIZON = 100_000
+
+#: Estimates the memory of a design from the section and the sampled model: (bytes, the
+#: key within the section that drives it, or None when the model's dead time does).
+SizeOf = Callable[[ControllerSection, lti.DiscreteModel], tuple[int, str | None]]
+
+
+def format_bytes(nbytes: float) -> str:
+    """2.98 GiB, 100 MiB, ...: three significant digits in the largest unit that fits."""
+    for name, unit in (("TiB", 1 << 40), ("GiB", 1 << 30), ("MiB", 1 << 20), ("KiB", 1 << 10)):
+        if nbytes >= unit:
+            return f"{nbytes / unit:.3g} {name}"
+    return f"{int(nbytes)} bytes"
+
+
+def design_bytes(section: ControllerSection, model: lti.DiscreteModel) -> tuple[int, str | None]:
+    """An upper estimate of the memory building ``section``'s controller on ``model``
+    takes at its peak (bytes; the leaves' ``design_bytes``), and what drives it: a key
+    of the section (``horizon``, ``loops[1].horizon``) or None for the model's delay.
+
+    Computed from sizes alone (orders, delays, horizons), never by designing. A section
+    whose sizes cannot be read is left to its factory, which refuses it with its own
+    message: its estimate is 0.
+    """
+    try:
+        return _SIZES[section.type](section, model)
+    except (ValueError, TypeError, IndexError, KeyError, AssertionError):
+        return 0, None
+
+
+def check_horizons(section: ControllerSection, source: str, key: str) -> None:
+    """Refuse a prediction horizon over ``MAX_HORIZON`` samples (loops included)."""
+    values = section.horizon if isinstance(section.horizon, list) else [section.horizon]
+    for h in values:
+        if isinstance(h, int) and h > MAX_HORIZON:
+            raise ConfigError(
+                source,
+                f"{key}.horizon",
+                f"{h} samples; a prediction horizon is at most {MAX_HORIZON} samples",
+            )
+    for i, loop in enumerate(section.loops or []):
+        check_horizons(loop, source, f"{key}.loops[{i}]")
+
+
+def check_design_size(
+    section: ControllerSection,
+    model: lti.DiscreteModel,
+    limit_mb: int,
+    source: str,
+    key: str,
+    delay_key: str,
+) -> None:
+    """Refuse a design whose estimated memory exceeds ``limit_mb`` MiB (limits.memory_mb),
+    naming the key that drives it, before any of its matrices is allocated; and a
+    horizon over ``MAX_HORIZON`` whatever the memory."""
+    check_horizons(section, source, key)
+    need, knob = design_bytes(section, model)
+    limit = limit_mb * _MIB
+    if need > limit:
+        raise ConfigError(
+            source,
+            f"{key}.{knob}" if knob is not None else delay_key,
+            f"the design needs about {format_bytes(need)} (limit {format_bytes(limit)}, "
+            "limits.memory_mb)",
+        )
+
+
+def _driver(need: int, without_delay: int) -> tuple[int, str | None]:
+    # A predictive design grows with its horizon and with the model's dead time (through
+    # the states or the prediction window): name the horizon unless the delay dominates.
+    return need, ("horizon" if 2 * without_delay >= need else None)
+
+
+def _constrained(s: ControllerSection) -> bool:
+    """The QP form: any limit given (CONTRACT.md §2, as in ``_qp_limits``)."""
+    return any(v is not None for v in (s.u_min, s.u_max, s.du_max, s.y_min, s.y_max))
+
+
+def _has_output_limits(s: ControllerSection) -> bool:
+    return s.y_min is not None or s.y_max is not None
+
+
+def _size_sdtc(s: ControllerSection, model: lti.DiscreteModel) -> tuple[int, str | None]:
+    g = model.element()
+    return sdtc.design_bytes(max(g.den.size, g.num.size) - 1, g.delay), None
+
+
+def _size_pid(s: ControllerSection, model: lti.DiscreteModel) -> tuple[int, str | None]:
+    return 0, None
+
+
+def _size_gpc(s: ControllerSection, model: lti.DiscreteModel) -> tuple[int, str | None]:
+    g = model.element()
+    assert isinstance(s.horizon, int)
+    big_n, nu = s.horizon, s.control_horizon or 1
+    qp, out_rows = _constrained(s), s.horizon if _has_output_limits(s) else 0
+
+    def size(d: int) -> int:
+        if qp:  # the QP form is designed by gpc_mr.design_gpc, window d+1 .. d+N
+            n = gpc_mr.state_size([(g.num, g.den, d)])
+            return gpc_mr.design_bytes(n, 1, big_n, d + big_n, nu, qp=True, output_rows=out_rows)
+        return gpc.design_bytes(max(g.den.size, g.num.size) - 1, d, big_n, nu)
+
+    return _driver(size(g.delay), size(0))
+
+
+def _size_gpc_dtc(s: ControllerSection, model: lti.DiscreteModel) -> tuple[int, str | None]:
+    assert isinstance(s.horizon, list)
+    rows = model.elements
+    num = [[e.num for e in row] for row in rows]
+    den = [[e.den for e in row] for row in rows]
+    nu = s.control_horizon or 1
+
+    def size(delays: Array) -> int:
+        states, out_delays = carima.block_sizes(num, den, delays)
+        assert isinstance(s.horizon, list)
+        big_n = max(p + d for p, d in zip(s.horizon, out_delays, strict=True))
+        # Output limits hold at the prediction steps some input reaches: after each
+        # output's shortest delay.
+        out_rows = 0
+        if _has_output_limits(s):
+            out_rows = sum(max(big_n - int(min(row)), 0) for row in delays)
+        return gpc_dtc.design_bytes(
+            states, model.n_inputs, big_n, nu, qp=_constrained(s), output_rows=out_rows
+        )
+
+    delays = model.delays()
+    return _driver(size(delays), size(np.zeros_like(delays)))
+
+
+def _size_gpc_mr(s: ControllerSection, model: lti.DiscreteModel) -> tuple[int, str | None]:
+    assert isinstance(s.horizon, int) and s.control_horizon is not None
+    row = model.elements[0]
+    big_n, nu = s.horizon, s.control_horizon
+
+    def size(delays: list[int]) -> int:
+        els = [(e.num, e.den, d) for e, d in zip(row, delays, strict=True)]
+        out_rows = max(big_n - min(delays), 0) if _has_output_limits(s) else 0
+        n = gpc_mr.state_size(els)
+        return gpc_mr.design_bytes(
+            n, len(els), big_n, big_n, nu, qp=_constrained(s), output_rows=out_rows
+        )
+
+    return _driver(size([e.delay for e in row]), size([0] * len(row)))
+
+
+def _size_decentralized(s: ControllerSection, model: lti.DiscreteModel) -> tuple[int, str | None]:
+    # The loops' designs are all kept: their sizes add up; the largest names the key.
+    loops = s.loops or []
+    pairing = [j - 1 for j in s.pairing] if s.pairing is not None else list(range(len(loops)))
+    total, top, top_key = 0, -1, None
+    for i, (loop, j) in enumerate(zip(loops, pairing, strict=True)):
+        element = lti.DiscreteModel(((model.element(i, j),),), model.ts)
+        need, knob = design_bytes(loop, element)
+        total += need
+        if need > top:
+            top, top_key = need, None if knob is None else f"loops[{i}].{knob}"
+    return total, top_key
+
+
+_SIZES: dict[str, SizeOf] = {
+    "sdtc": _size_sdtc,
+    "pid": _size_pid,
+    "decentralized": _size_decentralized,
+    "gpc": _size_gpc,
+    "gpc-dtc": _size_gpc_dtc,
+    "gpc-mr": _size_gpc_mr,
+}
+
+
 _FACTORIES: dict[
     str,
     Callable[
@@ -305,10 +556,22 @@ _FACTORIES: dict[
 }
 
 
+def model_delay_key(cfg: LoopConfig) -> str:
+    """The [model] key holding its dead time: delay, or delay_steps for a discrete model."""
+    section = cfg.model
+    discrete = not section.is_state_space and section.domain == "z"
+    return "model.delay_steps" if discrete else "model.delay"
+
+
 def build(cfg: LoopConfig, source: str) -> Built:
     ts = cfg.sample_time
-    model = sample_model(cfg.model, ts, source, "model")
-    plant_model = model if cfg.plant is None else sample_model(cfg.plant, ts, source, "plant")
+    limit = cfg.limits.delay_samples
+    model = sample_model(cfg.model, ts, source, "model", delay_limit=limit)
+    plant_model = (
+        model
+        if cfg.plant is None
+        else sample_model(cfg.plant, ts, source, "plant", delay_limit=limit)
+    )
     if (plant_model.n_outputs, plant_model.n_inputs) != (model.n_outputs, model.n_inputs):
         raise ConfigError(
             source,
@@ -316,7 +579,9 @@ def build(cfg: LoopConfig, source: str) -> Built:
             f"is {plant_model.n_outputs} x {plant_model.n_inputs} but the model is "
             f"{model.n_outputs} x {model.n_inputs}",
         )
-    ctrl, info, u_min, u_max = build_controller(cfg.controller, model, ts, source)
+    ctrl, info, u_min, u_max = build_controller(
+        cfg.controller, model, ts, source, limits=cfg.limits, delay_key=model_delay_key(cfg)
+    )
     y0_raw = cfg.true_plant.y0
     y0 = _limits(y0_raw, model.n_outputs, 0.0, "plant.y0", source)
     return Built(ctrl, info, model, plant_model, u_min, u_max, y0)
@@ -401,7 +666,14 @@ def build_scenario(cfg: LoopConfig, built: Built, source: str) -> Scenario:
     noise = None
     if sc.noise is not None:
         noise = NoiseSpec(p, sc.noise.variance, sc.noise.start, sc.noise.seed)
-    return Scenario(sc.duration, sp, q, noise)
+    scenario = Scenario(sc.duration, sp, q, noise)
+    # Its simulation must fit limits (ticks, memory_mb), whichever command builds it, so
+    # that check-config and run refuse what simulate would. (chamber.simulate builds on
+    # this module, hence the import here.)
+    from chamber import simulate
+
+    simulate.check(built, scenario, cfg.limits, source, csv=True)
+    return scenario
 
 
 def make_plant(built: Built) -> DelayedLinearPlant:
@@ -455,7 +727,15 @@ def build_service(cfg: LoopConfig, built: Built, source: str) -> ServiceParts:
     u_safe = np.clip(u_safe, built.u_min, built.u_max)
     controllers: dict[str, Controller] = {"main": built.controller}
     for name, section in cfg.controllers.items():
-        ctrl, _, lo, hi = build_controller(section, built.model, cfg.sample_time, source)
+        ctrl, _, lo, hi = build_controller(
+            section,
+            built.model,
+            cfg.sample_time,
+            source,
+            limits=cfg.limits,
+            key=f"controllers.{name}",
+            delay_key=model_delay_key(cfg),
+        )
         if not (np.array_equal(lo, built.u_min) and np.array_equal(hi, built.u_max)):
             raise ConfigError(
                 source,

@@ -1,21 +1,33 @@
 """The `chamber` command line (CONTRACT.md §4).
 
 Exit status: 0 on success, 2 on bad input (one line on stderr naming the file, the key
-and the problem; nothing half-written), 1 on an unexpected failure.
+or the flag and the problem; nothing half-written), 1 on an unexpected failure, 130 on
+Ctrl-C. An unexpected failure is one line too, ``chamber: COMMAND: internal error: TYPE:
+MESSAGE``, naming the crash file that holds its traceback (chamber.crash); ``--debug``
+also prints the traceback. A command that drives hardware has made its outputs safe
+before such an error reaches ``main`` (the loop's and the service's own finally blocks).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import dataclasses
 import json
+import math
+import os
 import sys
-from collections.abc import Sequence
+import traceback
+from collections.abc import Iterator, Sequence
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, NoReturn
 
-from chamber import app, simulate
+from chamber import app, crash, ids, inputs, outputs, simulate
 from chamber.config import ConfigError, LoopConfig, load, parse
+
+if TYPE_CHECKING:
+    from chamber.dashboard import Output
 
 DEFAULT_CONFIG = "defaults/demo.toml"
 
@@ -46,17 +58,22 @@ def cmd_design(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    # The target first: a bad --csv fails in one line before any work. The run is
+    # streamed chunk by chunk into a temporary file that replaces the target only at the
+    # end, so memory stays bounded whatever the duration and a failed run leaves no file.
+    target = None
+    if args.csv is not None:
+        own = outputs.starts_with(b"t,")
+        target = outputs.target(args.csv, "--csv", force=args.force, own=own)
     cfg = _load(args.file)
     built = app.build(cfg, args.file)
+    # build_scenario refuses a run over limits.ticks or limits.memory_mb (simulate.check).
     scenario = app.build_scenario(cfg, built, args.file)
-    if args.csv is not None:
-        parent = Path(args.csv).parent
-        if not parent.is_dir():
-            raise ConfigError(args.csv, "--csv", f"directory {str(parent)!r} does not exist")
-    res = simulate.run(built, scenario)
-    out = res.metrics()
-    if args.csv is not None:
-        simulate.write_csv(res, args.csv)
+    if target is None:
+        out = simulate.stream(built, scenario)
+    else:
+        with outputs.atomic(target, "w", encoding="utf-8", newline="") as fh:
+            out = simulate.stream(built, scenario, fh)
     if args.json:
         _emit(out)
     else:
@@ -69,17 +86,9 @@ def cmd_check_config(args: argparse.Namespace) -> int:
     from chamber import service
 
     cfg = _load(args.file)
-    built = app.build(cfg, args.file)
-    scenario = app.build_scenario(cfg, built, args.file) if cfg.scenario is not None else None
-    parts = app.build_service(cfg, built, args.file)
-    service.build_programs(cfg, built.model.n_outputs, args.file)
-    # Constructing a driver checks its channels and actuators; it opens nothing.
-    driver = service.make_driver(cfg, built, parts, scenario, args.file)
-    print(
-        f"{args.file}: ok ({cfg.controller.type}, {built.model.n_outputs} output(s) x "
-        f"{built.model.n_inputs} input(s), {cfg.driver.type} driver "
-        f"{type(driver).__name__}, controllers: {', '.join(parts.controllers)})"
-    )
+    # Exactly `run`'s checks (service.check); with --probe the driver is opened read only.
+    for line in service.check_config(cfg, args.file, args, probe=args.probe):
+        print(line)
     return 0
 
 
@@ -89,7 +98,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     from chamber import service
 
     # A watchdog kill (SIGABRT) then leaves the stuck thread's traceback in the journal.
-    faulthandler.enable()
+    # A stderr that is no file (a notebook, a captured stream) has nowhere to dump to.
+    with contextlib.suppress(OSError, ValueError):
+        faulthandler.enable()
     cfg = _load(args.file)
     return service.run(cfg, args.file, args)
 
@@ -112,7 +123,7 @@ def cmd_log_recover(args: argparse.Namespace) -> int:
     from chamber import logtools
 
     try:
-        result = logtools.recover(args.file, args.output)
+        result = logtools.recover(args.file, args.output, force=args.force)
     except logtools.LogError as exc:
         print(f"chamber: {exc}", file=sys.stderr)
         return 2
@@ -132,17 +143,30 @@ def cmd_log_info(args: argparse.Namespace) -> int:
     return 0
 
 
-def _dashboard_output(args: argparse.Namespace) -> Any:
+def _dashboard_output(args: argparse.Namespace) -> Output:
+    """Where the recording goes; a --save target checked (chamber.outputs) before anything
+    starts: an existing file that is no Rerun recording is replaced only with --force."""
     from chamber import dashboard
 
     if args.save is not None:
-        parent = Path(args.save).parent
-        if not parent.is_dir():
-            raise ConfigError(args.save, "--save", f"directory {str(parent)!r} does not exist")
-        return dashboard.Output("save", path=Path(args.save))
+        own = outputs.starts_with(dashboard.RRD_MAGIC)
+        path = outputs.target(args.save, "--save", force=args.force, own=own)
+        return dashboard.Output("save", path=path)
     if args.serve:
         return dashboard.Output("serve", web_port=args.web_port, grpc_port=args.grpc_port)
     return dashboard.Output("spawn", grpc_port=args.grpc_port)
+
+
+@contextlib.contextmanager
+def _recording(output: Output) -> Iterator[Output]:
+    """``output``, a --save recording going to a temporary file beside its target that
+    replaces the target only when the block succeeds. The Viewer is closed inside the
+    block, so rerun has flushed and closed the file before it is renamed."""
+    if output.kind != "save" or output.path is None:
+        yield output
+        return
+    with outputs.temporary(output.path) as tmp:
+        yield dataclasses.replace(output, path=tmp)
 
 
 def cmd_dashboard(args: argparse.Namespace) -> int:
@@ -152,8 +176,9 @@ def cmd_dashboard(args: argparse.Namespace) -> int:
     endpoints = args.connect or [dashboard.DEFAULT_ENDPOINT]
     try:
         with (
+            _recording(output) as out,
             dashboard.StopOn() as stop,
-            dashboard.Viewer(output, name=f"chamber {args.chamber}") as v,
+            dashboard.Viewer(out, name=f"chamber {args.chamber}") as v,
         ):
             if v.url is not None and output.kind == "serve":
                 print(v.url, flush=True)
@@ -170,12 +195,17 @@ def cmd_dashboard(args: argparse.Namespace) -> int:
 def cmd_replay(args: argparse.Namespace) -> int:
     from chamber import dashboard
 
-    if not Path(args.file).is_file():
-        raise ConfigError(args.file, "", "no such file")
+    problem = inputs.problem(args.file)
+    if problem is not None:
+        raise ConfigError(args.file, "", problem)
     output = _dashboard_output(args)
     try:
         records = dashboard.mcap_records(args.file)
-        with dashboard.StopOn() as stop, dashboard.Viewer(output, name=Path(args.file).name) as v:
+        with (
+            _recording(output) as out,
+            dashboard.StopOn() as stop,
+            dashboard.Viewer(out, name=Path(args.file).name) as v,
+        ):
             if v.url is not None and output.kind == "serve":
                 print(v.url, flush=True)
             n = dashboard.run_replay(dashboard.Dashboard(v.rec), records)
@@ -187,16 +217,62 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+# ------------------------------------------------------------------ flag values
+# Checked while parsing, so that a bad value is a usage error before anything starts.
+
+
+def _seconds(text: str) -> float:
+    """A duration or a timeout in seconds: finite and > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a finite number of seconds > 0")
+    return value
+
+
+def _port(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number") from None
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"{text!r}: a port is 1..65535")
+    return value
+
+
+def _chamber_id(text: str) -> str:
+    problem = ids.problem(text)
+    if problem is not None:
+        raise argparse.ArgumentTypeError(problem)
+    return text
+
+
+def _endpoint(text: str) -> str:
+    from chamber import zenoh_session
+
+    problem = zenoh_session.check_endpoint(text)
+    if problem is not None:
+        raise argparse.ArgumentTypeError(problem)
+    return text
+
+
 def _viewer_flags(p: argparse.ArgumentParser) -> None:
     out = p.add_mutually_exclusive_group()
     out.add_argument(
         "--serve", action="store_true", help="serve a web viewer on 127.0.0.1 (prints its URL)"
     )
     out.add_argument("--save", default=None, metavar="FILE.rrd", help="write a Rerun recording")
-    p.add_argument("--web-port", type=int, default=9090, metavar="N", help="--serve: HTTP port")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="--save: replace an existing file that is no Rerun recording",
+    )
+    p.add_argument("--web-port", type=_port, default=9090, metavar="N", help="--serve: HTTP port")
     p.add_argument(
         "--grpc-port",
-        type=int,
+        type=_port,
         default=9876,
         metavar="N",
         help="the data port: of the --serve web viewer, or of the local viewer",
@@ -247,12 +323,46 @@ def _run_flags(p: argparse.ArgumentParser, speed_default: float | None) -> None:
     p.add_argument("--log-dir", default=None, metavar="DIR", help="where logs go")
 
 
+DEBUG_FLAG = "--debug"
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with the CLI's one-line errors: ``chamber: COMMAND: problem (see chamber
+    COMMAND --help)``, exit 2, instead of the usage and an error line. Also takes the
+    global ``--debug`` after the command (``chamber simulate FILE --debug``)."""
+
+    def error(self, message: str) -> NoReturn:
+        name = self.prog.removeprefix("chamber").strip()
+        where = f"chamber: {name}: " if name else "chamber: "
+        self.exit(2, f"{where}{' '.join(message.split())} (see {self.prog} --help)\n")
+
+    def parse_known_args(  # type: ignore[override]
+        self, args: Sequence[str] | None = None, namespace: argparse.Namespace | None = None
+    ) -> tuple[argparse.Namespace, list[str]]:
+        ns, extras = super().parse_known_args(args, namespace)
+        if DEBUG_FLAG in extras:
+            extras = [a for a in extras if a != DEBUG_FLAG]
+            ns.debug = True
+        if extras and self._subparsers is None:
+            # A command's own parser: what it does not know is an error of that command,
+            # named as such (the top level would only say "chamber").
+            self.error(f"unrecognized arguments: {' '.join(extras)}")
+        return ns, extras
+
+
 def parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = _Parser(
         prog="chamber",
         description="Dead-time-compensating control of a laboratory thermal chamber.",
     )
-    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    ap.add_argument(
+        DEBUG_FLAG,
+        action="store_true",
+        help="on an unexpected error, print its traceback too (it always goes to a crash "
+        f"file: ${crash.ENV_DIR}, else $XDG_STATE_HOME/chamber/crash or "
+        "~/.local/state/chamber/crash)",
+    )
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
 
     p = sub.add_parser("design", help="design the file's controller and print it")
     p.add_argument("file")
@@ -263,10 +373,20 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("file")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--csv", default=None, metavar="OUT.csv", help="write every step")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="replace an existing file that is not a simulate CSV",
+    )
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("check-config", help="validate a file without running it")
     p.add_argument("file")
+    p.add_argument(
+        "--probe",
+        action="store_true",
+        help="also open the device read only and say what answered (no output is driven)",
+    )
     p.set_defaults(func=cmd_check_config)
 
     p = sub.add_parser("run", help="the real-time service")
@@ -290,11 +410,16 @@ def parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("log", help="MCAP logs: recover one whose writer was killed, describe one")
-    log_sub = p.add_subparsers(dest="log_command", required=True, metavar="ACTION")
+    log_sub = p.add_subparsers(
+        dest="log_command", required=True, metavar="ACTION", parser_class=_Parser
+    )
     q = log_sub.add_parser("recover", help="rewrite a log without a footer as a valid MCAP file")
     q.add_argument("file", metavar="FILE.mcap")
     q.add_argument(
         "-o", "--output", default=None, metavar="OUT.mcap", help="default: FILE-recovered.mcap"
+    )
+    q.add_argument(
+        "--force", action="store_true", help="replace an existing OUT that is no MCAP file"
     )
     q.set_defaults(func=cmd_log_recover)
     q = log_sub.add_parser("info", help="topics, message counts and times of a log")
@@ -302,17 +427,20 @@ def parser() -> argparse.ArgumentParser:
     q.set_defaults(func=cmd_log_info)
 
     p = sub.add_parser("dashboard", help="show a running chamber in the Rerun viewer")
-    p.add_argument("--chamber", required=True, metavar="ID", help="the chamber's id")
+    p.add_argument(
+        "--chamber", required=True, type=_chamber_id, metavar="ID", help="the chamber's id"
+    )
     p.add_argument(
         "--connect",
         action="append",
+        type=_endpoint,
         default=None,
         metavar="ENDPOINT",
         help="zenoh endpoint of the service or a router (default tcp/127.0.0.1:7447)",
     )
     p.add_argument("--mode", choices=("peer", "client"), default="peer", help="zenoh mode")
     p.add_argument(
-        "--duration", type=float, default=None, metavar="S", help="stop after S wall seconds"
+        "--duration", type=_seconds, default=None, metavar="S", help="stop after S wall seconds"
     )
     _viewer_flags(p)
     p.set_defaults(func=cmd_dashboard)
@@ -320,7 +448,7 @@ def parser() -> argparse.ArgumentParser:
     p = sub.add_parser("replay", help="show a recorded run (MCAP log) in the Rerun viewer")
     p.add_argument("file", metavar="FILE.mcap")
     p.add_argument(
-        "--duration", type=float, default=None, metavar="S", help="--serve: stop after S seconds"
+        "--duration", type=_seconds, default=None, metavar="S", help="--serve: stop after S seconds"
     )
     _viewer_flags(p)
     p.set_defaults(func=cmd_replay)
@@ -355,9 +483,53 @@ def parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _command(args: argparse.Namespace) -> str:
+    """The command as typed: ``simulate``, ``log recover``."""
+    words = [getattr(args, "command", None), getattr(args, "log_command", None)]
+    return " ".join(w for w in words if w)
+
+
+def _exit_status(code: object) -> int:
+    """SystemExit's code as an exit status (argparse: 0 after --help, 2 on an error)."""
+    if code is None:
+        return 0
+    return code if isinstance(code, int) else 1
+
+
+def _silence_stdout() -> None:
+    # The reader went away (`chamber log info F | head -1`): the interpreter's last flush
+    # of the dead pipe would print an error of its own.
+    with contextlib.suppress(OSError, ValueError, AttributeError):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+
+
+def _internal_error(exc: BaseException, command: str, argv: Sequence[str], debug: bool) -> int:
+    """An exception no command expected: one line, the traceback in a crash file; 1."""
+    report = crash.write(exc, argv)
+    if debug:
+        with contextlib.suppress(Exception):
+            traceback.print_exception(exc, file=sys.stderr)
+    if report.path is not None:
+        where = f"traceback in {report.path}; --debug prints it"
+    else:
+        where = f"no crash file: {report.problem}; --debug prints the traceback"
+    who = f"chamber: {command}: " if command else "chamber: "
+    with contextlib.suppress(Exception):
+        print(f"{who}internal error: {crash.one_line(exc)} ({where})", file=sys.stderr)
+    return 1
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = parser().parse_args(argv)
+    """Run one command; its exit status. The one place an exception becomes a status."""
+    words = list(sys.argv[1:] if argv is None else argv)
+    command, debug = "", DEBUG_FLAG in words
     try:
+        try:
+            args = parser().parse_args(words)
+        except SystemExit as exc:  # a usage error (already one line) or --help
+            return _exit_status(exc.code)
+        command, debug = _command(args), bool(args.debug)
         rc: int = args.func(args)
         return rc
     except ConfigError as exc:
@@ -366,7 +538,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         return 130
     except BrokenPipeError:
+        _silence_stdout()
         return 0
+    except Exception as exc:  # MemoryError and RecursionError included
+        return _internal_error(exc, command, words, debug)
 
 
 if __name__ == "__main__":

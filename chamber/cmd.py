@@ -24,21 +24,17 @@ from __future__ import annotations
 
 import json
 import math
-import re
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, TextIO
 
-from chamber import zenoh_session
+from chamber import ids, inputs, zenoh_session
 from chamber.telemetry import records
 from chamber.telemetry.zenoh_sink import VERBS, PayloadError, parse_command
 
 OK, REFUSED, USAGE, NO_ANSWER = 0, 1, 2, 3
 DEFAULT_TIMEOUT_S = 5.0
-
-_ID = re.compile(r"^[A-Za-z0-9_\-]+$")
 
 
 class UsageError(ValueError):
@@ -96,13 +92,18 @@ def request(
     except PayloadError as exc:
         message = str(exc)
         raise UsageError(message if message.startswith(verb) else f"{verb}: {message}") from None
-    if not _ID.match(chamber):
-        raise UsageError(f"--chamber {chamber!r}: use letters, digits, '_' and '-' only")
+    id_problem = ids.problem(chamber)
+    if id_problem is not None:
+        raise UsageError(f"--chamber {id_problem}")
     if not (math.isfinite(timeout_s) and timeout_s > 0):
         raise UsageError(f"--timeout {timeout_s:g}: must be a finite number of seconds > 0")
     if mode not in ("client", "peer"):
         raise UsageError(f"--mode {mode!r}: use client or peer")
     endpoints = tuple(connect) if connect else (zenoh_session.DEFAULT_ENDPOINT,)
+    try:
+        zenoh_session.check_endpoints("--connect", endpoints)
+    except zenoh_session.SessionError as exc:
+        raise UsageError(str(exc)) from None
     if (user is None) != (password_file is None):
         raise UsageError("--user and --password-file go together")
     usrpwd = None
@@ -125,8 +126,9 @@ def _tls(ca: str | None, cert: str | None, key: str | None) -> dict[str, Any] | 
     if (cert is None) != (key is None):
         raise UsageError("--tls-cert and --tls-key go together")
     for flag, path in (("--tls-ca", ca), ("--tls-cert", cert), ("--tls-key", key)):
-        if path is not None and not Path(path).is_file():
-            raise UsageError(f"{flag} {path!r}: no such file")
+        problem = None if path is None else inputs.problem(path)
+        if problem is not None:
+            raise UsageError(f"{flag} {path!r}: {problem}")
     if ca is None and cert is None:
         return None
     tls: dict[str, Any] = {}

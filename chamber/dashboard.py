@@ -67,6 +67,13 @@ from chamber.telemetry.records import (
 APPLICATION_ID = "chamber-dashboard"
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 LOOPBACK = "127.0.0.1"
+# What an .rrd file written by this rerun-sdk begins with: how `--save` tells a recording
+# it may replace from an unrelated file (chamber.outputs).
+RRD_MAGIC = b"RRF2"
+# A local viewer that cannot open a window (no display, no GPU) binds its port and exits
+# within milliseconds; one still running after this long has its window.
+SPAWN_GRACE_S = 1.0
+NO_VIEWER_HINT = "use --serve for a web viewer or --save FILE.rrd"
 
 PLANT_TIME = "plant_time"
 TICK = "tick"
@@ -526,6 +533,25 @@ def _wait_listening(port: int, proc: subprocess.Popen[bytes] | None, timeout_s: 
         time.sleep(0.05)
 
 
+def _wait_running(proc: subprocess.Popen[bytes], grace_s: float) -> None:
+    """DashboardError when ``proc`` exits within ``grace_s``."""
+    try:
+        rc = proc.wait(timeout=grace_s)
+    except subprocess.TimeoutExpired:
+        return
+    raise DashboardError(f"the rerun viewer exited with status {rc}")
+
+
+def no_display() -> str | None:
+    """Why no native window can open here (on Linux: neither X11 nor Wayland is named in
+    the environment), or None when one may."""
+    if not sys.platform.startswith("linux"):
+        return None
+    if any(os.environ.get(v) for v in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET")):
+        return None
+    return "no display (DISPLAY and WAYLAND_DISPLAY are unset)"
+
+
 def rerun_executable() -> str:
     """The viewer binary of the installed rerun-sdk (``rerun_cli/rerun``, or
     ``RERUN_CLI_PATH``), else ``rerun`` beside this interpreter or on PATH.
@@ -626,7 +652,13 @@ class Viewer:
     def _spawn(self) -> None:
         port = self.output.grpc_port
         if not _listening(port):
+            missing = no_display()
+            if missing is not None:
+                raise DashboardError(f"no local viewer can start: {missing}; {NO_VIEWER_HINT}")
             # Detached, so the window stays open for the operator after this command ends.
+            # Not rr.spawn: it binds every interface, and when the viewer cannot start it
+            # waits about 10 s, only logs a warning and returns as if it had (the data then
+            # goes nowhere until a gRPC flush fails).
             proc = subprocess.Popen(
                 [rerun_executable(), "--bind", LOOPBACK, "--port", str(port), "--expect-data-soon"],
                 stdin=subprocess.DEVNULL,
@@ -637,10 +669,11 @@ class Viewer:
             )
             try:
                 _wait_listening(port, proc, timeout_s=20.0)
+                # Listening is not running: a viewer without a window exits right after
+                # binding its port.
+                _wait_running(proc, SPAWN_GRACE_S)
             except DashboardError as exc:
-                raise DashboardError(
-                    f"{exc} (no display? use --serve for a web viewer or --save FILE.rrd)"
-                ) from None
+                raise DashboardError(f"{exc} (no display? {NO_VIEWER_HINT})") from None
         self.url = f"rerun+http://{LOOPBACK}:{port}/proxy"
         self.rec.connect_grpc(self.url)
 
@@ -874,7 +907,10 @@ __all__ = [
     "APPLICATION_ID",
     "DEFAULT_ENDPOINT",
     "MODE_CODES",
+    "NO_VIEWER_HINT",
     "PLANT_TIME",
+    "RRD_MAGIC",
+    "SPAWN_GRACE_S",
     "TICK",
     "WALL_TIME",
     "Dashboard",
@@ -887,6 +923,7 @@ __all__ = [
     "free_port",
     "keep_serving",
     "mcap_records",
+    "no_display",
     "open_session",
     "query_latest",
     "run_live",

@@ -16,8 +16,9 @@ file (rerun without ``--recover``, mcap's SeekingReader), so
    metadata and attachments, plus a ``chamber.recovery`` metadata record saying where
    the source was cut and why.
 3. The new file gets a summary and footer, is written beside its final name and renamed
-   into place, so an interrupted recovery leaves nothing half-written. The source is
-   never modified.
+   into place (chamber.outputs: an existing file that is no MCAP file is not replaced
+   without ``--force``), so an interrupted recovery leaves nothing half-written. The
+   source is never modified.
 
 A clean file recovers to an equivalent clean file. A file that does not start with the
 MCAP magic is refused (exit 2, one line).
@@ -36,6 +37,8 @@ from pathlib import Path
 from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
+from chamber import inputs, outputs
+from chamber.config import ConfigError
 from chamber.telemetry.mcap_sink import (
     MAGIC,
     RUN_METADATA,
@@ -91,27 +94,48 @@ def _compression() -> CompressionType:
 
 
 def _check_input(path: Path) -> None:
-    if not path.is_file():
-        raise LogError(f"{path}: no such file")
-    with path.open("rb") as fh:
-        if fh.read(len(MAGIC)) != MAGIC:
-            raise LogError(f"{path}: not an MCAP file (it does not start with the MCAP magic)")
+    problem = inputs.problem(path)
+    if problem is not None:
+        raise LogError(f"{path}: {problem}")
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(len(MAGIC))
+    except OSError as exc:
+        raise LogError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    if not head:
+        raise LogError(f"{path}: an empty file, not an MCAP file")
+    if head != MAGIC:
+        raise LogError(f"{path}: not an MCAP file (it does not start with the MCAP magic)")
 
 
-def recover(path: str | os.PathLike[str], out: str | os.PathLike[str] | None = None) -> Recovered:
-    """Rewrite the complete records of ``path`` as a valid MCAP file (see the docstring)."""
+def recover(
+    path: str | os.PathLike[str],
+    out: str | os.PathLike[str] | None = None,
+    *,
+    force: bool = False,
+) -> Recovered:
+    """Rewrite the complete records of ``path`` as a valid MCAP file (see the docstring).
+
+    The output (``out``, by default ``FILE-recovered.mcap``) follows chamber.outputs: an
+    existing file that is no MCAP file is replaced only with ``force``.
+    """
     src = Path(path)
-    dst = default_output(src) if out is None else Path(out)
     _check_input(src)
+    try:
+        dst = outputs.target(
+            default_output(src) if out is None else Path(out),
+            "-o",
+            force=force,
+            own=outputs.starts_with(MAGIC),
+        )
+    except ConfigError as exc:
+        raise LogError(str(exc)) from None
     if dst.exists() and dst.resolve() == src.resolve():
         raise LogError(f"{dst}: the output must not be the file being recovered")
-    if not dst.parent.is_dir():
-        raise LogError(f"{dst.parent}: no such directory")
-    tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
     scanner = RecordScanner(src)
     topics: Counter[str] = Counter()
     try:
-        with tmp.open("wb") as fh:
+        with outputs.atomic(dst, "wb") as fh:
             writer = Writer(fh, compression=_compression())
             started = False
             schema_ids: dict[int, int] = {}
@@ -165,15 +189,10 @@ def recover(path: str | os.PathLike[str], out: str | os.PathLike[str] | None = N
                 },
             )
             writer.finish()
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, dst)
     except NotMcapError as exc:
         raise LogError(str(exc)) from None
     except OSError as exc:
         raise LogError(f"{exc.filename or dst}: {exc.strerror or exc}") from None
-    finally:
-        tmp.unlink(missing_ok=True)
     problem = "" if scanner.complete else scanner.problem
     return Recovered(
         src,

@@ -271,12 +271,31 @@ class Loop:
         self._t_last = 0.0
         self._r_last: Vec | None = None
         self._safe_written = False
+        self._opened = False
 
     # ------------------------------------------------------------------ run
 
     def k_end(self, duration: float | None) -> int | None:
         """The last tick of a run lasting ``duration`` (config unit), as in simulate."""
         return None if duration is None else round(duration / self.ts)
+
+    def open(self) -> None:
+        """Open the driver (its outputs safe), before ``run``: the service opens it ahead
+        of everything else that starts with a run (logs, telemetry), so that a device
+        that is not there stops the start before anything exists. Whether it raised or
+        not, a loop that is then not run must be ``close``d (outputs safe, the driver
+        closed, whatever it got as far as). ``run`` opens the driver itself when this was
+        not called.
+        """
+        with self.lock:
+            if not self._opened:
+                self.driver.open()
+                self._opened = True
+
+    def close(self) -> None:
+        """Outputs safe and the driver closed: for a loop opened but never run."""
+        with self.lock:
+            self._shutdown()
 
     def run(self, duration: float | None = None) -> RunSummary:
         """Run until ``duration`` of plant time has passed or the stop signal is set.
@@ -289,7 +308,7 @@ class Loop:
         self.reason = "fault: unexpected exception"
         try:
             with self.lock:
-                self.driver.open()
+                self.open()
                 self.state = State.MONITOR
                 first = self._read(0.0)
                 u0 = self.u_safe.copy()
@@ -556,6 +575,7 @@ class Loop:
         try:
             self.driver.safe()
         finally:
+            self._opened = False
             self.driver.close()
             self.state = State.IDLE
 
@@ -604,9 +624,9 @@ class Loop:
     def _cmd_setpoint(self, value: Any) -> tuple[bool, str]:
         n = self._r_last.size if self._r_last is not None else np.asarray(self.setpoint(0.0)).size
         sp = self._channels(value, n, "setpoint")
-        for i, hi in enumerate(self.safety.high):
-            if hi is not None and i < sp.size and sp[i] >= hi:
-                return False, f"setpoint {sp[i]:g} is at or above the high limit {hi:g}"
+        why = self.safety.setpoint_problem(sp)
+        if why is not None:
+            return False, why
         if self._program is not None:
             self._program.stop()
             self._program = None

@@ -271,6 +271,14 @@ def _vector(value: ChannelValue, n: int, key: str, index: int | None = None) -> 
     return np.array([math.nan if v is None else float(v) for v in value])
 
 
+def target_of(seg: Segment) -> tuple[float | None, ...] | None:
+    """The set-point a segment moves to (None entries keep a channel), or None."""
+    value = seg.value if isinstance(seg, Step) else seg.target if isinstance(seg, Ramp) else None
+    if value is None:
+        return None
+    return tuple(value) if isinstance(value, Sequence) else (float(value),)
+
+
 def _takes_time(seg: Segment) -> bool:
     if isinstance(seg, Hold):
         return True
@@ -827,4 +835,5 @@ __all__ = [
     "Soak",
     "Step",
     "from_spec",
+    "target_of",
 ]

@@ -70,7 +70,7 @@ from typing import Any, TextIO
 
 import zenoh
 
-from chamber import zenoh_session
+from chamber import inputs, zenoh_session
 from chamber.config import ConfigError
 
 ROLES = ("service", "operator", "viewer")
@@ -227,6 +227,9 @@ def parse(text: str, source: str, base: Path | None = None) -> RouterConfig:
 
 def load(path: str | Path) -> RouterConfig:
     p = Path(path)
+    problem = inputs.problem(p)
+    if problem is not None:
+        raise ConfigError(str(p), "", problem)
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
@@ -241,6 +244,9 @@ def dictionary(cfg: RouterConfig) -> str:
     (which win). Checks that everyone in [roles] has a password."""
     entries: dict[str, str] = {}
     if cfg.dictionary_file is not None:
+        problem = inputs.problem(cfg.dictionary_file)
+        if problem is not None:
+            raise ConfigError(cfg.source, "dictionary_file", f"{cfg.dictionary_file}: {problem}")
         try:
             text = cfg.dictionary_file.read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError) as exc:

@@ -76,6 +76,31 @@ def _per_channel(values: Sequence[float | None], n: int) -> list[float | None]:
     return vals
 
 
+def setpoint_problem(
+    value: float,
+    channel: int,
+    high: float | None,
+    valid_min: float | None,
+    valid_max: float | None,
+) -> str | None:
+    """Why ``value`` cannot be channel ``channel``'s (0-based) set-point, or None.
+
+    The one rule for every source of set-points (the scenario, a program, the operator):
+    a set-point lies inside the channel's valid range and below its high limit, so no
+    source can ask the controller to drive the chamber into a trip or off its sensor.
+    """
+    name = f"channel {channel + 1}"
+    if not math.isfinite(value):
+        return f"set-point {value} for {name} is not a finite number"
+    if high is not None and value >= high:
+        return f"set-point {value:g} for {name} is at or above its high limit {high:g}"
+    if valid_min is not None and value < valid_min:
+        return f"set-point {value:g} for {name} is below its valid range [{valid_min:g}, ...]"
+    if valid_max is not None and value > valid_max:
+        return f"set-point {value:g} for {name} is above its valid range [..., {valid_max:g}]"
+    return None
+
+
 class Safety:
     """Evaluates the interlocks tick by tick and holds the latched alarms."""
 
@@ -91,6 +116,14 @@ class Safety:
         self._last: Vec | None = None
         self._same = 0
         self._heat: list[deque[tuple[float, float]]] = [deque() for _ in limits.heater_checks]
+
+    def setpoint_problem(self, sp: Vec) -> str | None:
+        """Why the set-point vector ``sp`` is refused (``setpoint_problem``), or None."""
+        for i in range(min(self.n, sp.size)):
+            why = setpoint_problem(float(sp[i]), i, self.high[i], self.vmin[i], self.vmax[i])
+            if why is not None:
+                return why
+        return None
 
     # ------------------------------------------------------------------ checks
 

@@ -23,6 +23,22 @@ sets one: starting the service moves nothing.
 Output: a header and one line a tick on stdout (chamber.console); a one-line summary on
 stderr at the end. With ``--log-dir DIR`` (or ``[service] log_dir``, relative to the
 working directory) a CSV tick log is written there (chamber.ticklog).
+
+Start-up, in order: ``check`` (the config, the flags, the state file's and the logs'
+directories, the telemetry endpoints and credentials: one-line ConfigError, exit 2; it is
+all `chamber check-config` does), then the driver is opened, and only then does anything
+else start: the CSV and MCAP logs, the state writer, the telemetry session, the demo's
+dashboard. The device goes first, rather than the logs being made lazily at the first
+tick, so that a start that fails on its device leaves nothing at all behind: no empty
+log, no zenoh session announcing a chamber that never ran, no dashboard process. A
+device that is not there (no port, no NI-DAQmx, no such device) is exit 2, one that is
+there but fails exit 1, each one line naming the config key (chamber.startup).
+
+At run time, whatever fails without stopping the loop (a telemetry port already taken, a
+router that is down, a full disk under the logs, a state file that cannot be saved) is a
+fault in one registry (chamber.health): a warning line when it starts, repeated at most
+once a minute while it lasts, a line when it clears, and the failing sources in the
+status payload's ``faults`` and in the systemd status line.
 """
 
 from __future__ import annotations
@@ -37,7 +53,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,10 +62,11 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from chamber import app, program
-from chamber.clock import Clock, MonotonicClock, ScaledClock, StopSignal
+from chamber import app, program, startup
+from chamber.clock import Clock, MonotonicClock, ScaledClock, StopSignal, VirtualClock
 from chamber.config import ConfigError, LoopConfig
 from chamber.console import TickPrinter, banner
+from chamber.health import Health
 from chamber.loop import Loop, LoopFault, ProgramRunner, State, Tick
 from chamber.safety import Safety
 from chamber.sdnotify import Notifier, WatchdogGate
@@ -66,6 +83,7 @@ from chamber.telemetry.mcap_sink import McapSink
 from chamber.ticklog import TickLog
 from drivers.base import Driver
 from drivers.emulated import EmulatedDriver
+from drivers.faults import DriverFault
 from sim_plant.plant import Actuators
 
 # An hour of chamber time in a minute of real time.
@@ -105,6 +123,8 @@ def options(
     cfg: LoopConfig, args: argparse.Namespace, demo: bool = False, source: str = "<config>"
 ) -> RunOptions:
     """Validate the flags; every problem is a one-line ConfigError naming the flag."""
+    from chamber import ids
+
     speed = _positive("--speed", getattr(args, "speed", None))
     if speed is None and demo:
         speed = DEMO_SPEED
@@ -112,9 +132,14 @@ def options(
     duration_from = "--duration" if duration is not None else ""
     if duration is None and cfg.scenario is not None:
         duration, duration_from = cfg.scenario.duration, "scenario"
-    chamber_id = getattr(args, "id", None) or cfg.service.id
-    if not _ID.match(chamber_id):
-        raise ConfigError("--id", "", f"{chamber_id!r}: use letters, digits, '_' and '-' only")
+    # `--id ''` is a given id (and a bad one), not an absent flag.
+    given_id = getattr(args, "id", None)
+    chamber_id = cfg.service.id if given_id is None else given_id
+    id_problem = ids.problem(chamber_id)
+    if id_problem is not None:
+        if given_id is None:
+            raise ConfigError(source, "service.id", id_problem)
+        raise ConfigError("--id", "", id_problem)
     raw_dir = getattr(args, "log_dir", None)
     flag = "--log-dir"
     if raw_dir is None and cfg.service.log_dir is not None:
@@ -123,6 +148,8 @@ def options(
         raw_dir = DEMO_LOG_DIR  # the demo always keeps its run, and says where
     log_dir = None
     if raw_dir is not None:
+        if str(raw_dir) == "":  # Path("") is the working directory: never meant
+            raise _log_dir_error(flag, source, "an empty path")
         log_dir = Path(raw_dir)
         if log_dir.exists() and not log_dir.is_dir():
             raise _log_dir_error(flag, source, f"{str(log_dir)!r} is not a directory")
@@ -198,8 +225,10 @@ def make_bus(
     body: dict[str, Any],
     loop_ref: list[Loop],
     telemetry: bool,
+    health: Health | None = None,
 ) -> Bus:
-    """The sinks the file asks for, behind one bounded queue (chamber.telemetry.bus)."""
+    """The sinks the file asks for, behind one bounded queue (chamber.telemetry.bus),
+    their faults and the queue's reported to ``health`` as ``telemetry.<sink>``."""
     sinks: list[Sink] = []
     tel = cfg.telemetry
 
@@ -234,7 +263,14 @@ def make_bus(
                 config_payload=body,
             )
         )
-    bus = Bus(sinks, maxsize=tel.queue)
+    report = None
+    if health is not None:
+        faults = health
+
+        def report(name: str, problem: str | None) -> None:
+            faults.set(f"telemetry.{name}", problem)
+
+    bus = Bus(sinks, maxsize=tel.queue, report=report)
     return bus
 
 
@@ -286,16 +322,18 @@ def dashboard_kind(args: argparse.Namespace) -> str:
     return str(kind)
 
 
-def status_line(tick: Tick, unit: str) -> str:
-    """One line for `systemctl status`: the mode, the time, r, y, u and any alarms."""
+def status_line(tick: Tick, unit: str, faults: Sequence[str] = ()) -> str:
+    """One line for `systemctl status`: the mode, the time, r, y, u, any alarms and any
+    runtime faults (chamber.health's sources)."""
 
     def vec(v: np.ndarray) -> str:
         return ", ".join(f"{x:.4g}" for x in np.asarray(v).reshape(-1))
 
     alarms = f", alarms: {', '.join(tick.alarms)}" if tick.alarms else ""
+    failing = f", faults: {', '.join(faults)}" if faults else ""
     return (
         f"{tick.mode}: t = {tick.t:g} {unit}, r = {vec(tick.r)}, y = {vec(tick.y)}, "
-        f"u = {vec(tick.u_applied)}, {tick.overruns} skipped{alarms}"
+        f"u = {vec(tick.u_applied)}, {tick.overruns} skipped{alarms}{failing}"
     )
 
 
@@ -403,6 +441,78 @@ def compose(
     return Composed(built, parts, scenario, driver, loop)
 
 
+@dataclass
+class Checked:
+    """A loop that passed every check `chamber run` makes before it opens anything."""
+
+    opts: RunOptions
+    store: StateStore | None
+    decision: StartDecision
+    comp: Composed
+
+
+def check(
+    cfg: LoopConfig,
+    source: str,
+    args: argparse.Namespace,
+    demo: bool = False,
+    *,
+    clock: Clock | None = None,
+    stop: StopSignal | None = None,
+    on_tick: Callable[[Tick], None] | None = None,
+    on_event: Callable[[str, Mapping[str, Any]], None] | None = None,
+    telemetry: bool = True,
+) -> Checked:
+    """Every check `run` makes before it opens anything, and the loop it composes.
+
+    The flags (``options``), the saved state and the power-fail decision (read, never
+    written), the loop (``compose``: model, controllers, programs, set-point limits,
+    safety, the driver built but not opened) and what the service will write to or
+    listen on (chamber.startup.check_outputs). `chamber check-config` is this call with
+    a virtual clock and nothing after it, so the two cannot disagree. Raises a one-line
+    ConfigError; prints nothing (the state file's warning is ``store.warning``).
+    """
+    opts = options(cfg, args, demo, source)
+    store = None if cfg.service.state_file is None else StateStore(cfg.service.state_file)
+    policy = PowerFailPolicy(
+        cfg.service.power_fail.policy, cfg.service.power_fail.max_outage * cfg.seconds_per_unit
+    )
+    decision = decide_start(None if store is None else store.load(), cfg.service.start_mode, policy)
+    clock = make_clock(opts.speed) if clock is None else clock
+    comp = compose(
+        cfg, source, clock=clock, decision=decision, stop=stop, on_tick=on_tick, on_event=on_event
+    )
+    startup.check_outputs(cfg, opts, source, telemetry=telemetry)
+    return Checked(opts, store, decision, comp)
+
+
+def check_config(
+    cfg: LoopConfig, source: str, args: argparse.Namespace, *, probe: bool = False
+) -> list[str]:
+    """`chamber check-config`: ``check`` on a virtual clock, and with ``probe`` the
+    driver's one-line probe (chamber.startup.probe). The lines to print."""
+    comp = check(cfg, source, args, clock=VirtualClock()).comp
+    built, parts = comp.built, comp.parts
+    lines = [
+        f"{source}: ok ({cfg.controller.type}, {built.model.n_outputs} output(s) x "
+        f"{built.model.n_inputs} input(s), {cfg.driver.type} driver "
+        f"{type(comp.driver).__name__}, controllers: {', '.join(parts.controllers)})"
+    ]
+    if probe:
+        lines.append(f"{source}: probe: {startup.probe(cfg, comp.driver, source)}")
+    return lines
+
+
+# What each runtime fault costs, said with its warning lines (chamber.health).
+FAULT_EFFECTS = {
+    "telemetry.zenoh": "no telemetry, status or operator commands over zenoh until it clears",
+    "telemetry.mcap": "the MCAP log misses what comes meanwhile",
+    "telemetry.queue": "telemetry items are being lost",
+    "service.state_file": "power-fail recovery is off until it clears",
+    "service.log_dir": "the CSV tick log misses these ticks",
+}
+
+
 def run(
     cfg: LoopConfig,
     source: str,
@@ -414,23 +524,17 @@ def run(
     err: TextIO | None = None,
     stop: threading.Event | None = None,
     telemetry: bool = True,
+    fault_clock: Callable[[], float] | None = None,
 ) -> int:
     """Run the loop the file describes; 0 when it ends or is stopped, 1 on a fault.
 
     ``clock``, ``out``, ``err`` and ``stop`` are for tests (a VirtualClock runs the
     whole thing at once); by default: the wall clock at --speed, stdout, stderr.
+    ``fault_clock`` times the repeats of runtime-fault warnings (monotonic wall time by
+    default; a test passes its own).
     """
     out = sys.stdout if out is None else out
     err = sys.stderr if err is None else err
-    opts = options(cfg, args, demo, source)
-    store = None if cfg.service.state_file is None else StateStore(cfg.service.state_file)
-    policy = PowerFailPolicy(
-        cfg.service.power_fail.policy, cfg.service.power_fail.max_outage * cfg.seconds_per_unit
-    )
-    decision = decide_start(None if store is None else store.load(), cfg.service.start_mode, policy)
-    if store is not None and store.warning:
-        err.write(f"chamber: {store.warning}\n")
-    clock = make_clock(opts.speed) if clock is None else clock
     stop = threading.Event() if stop is None else stop
     loop_ref: list[Loop] = []
     bus_ref: list[Bus] = []
@@ -440,25 +544,67 @@ def run(
             bus_ref[0].submit(Item("event", data={"kind": kind, "data": dict(data)}))
 
     ready = False
+    log_failing = False
 
     def on_tick(tick: Tick) -> None:
-        nonlocal ready
-        for sink in sinks:
-            sink(tick)
+        nonlocal ready, log_failing
+        if log is not None:
+            # A full disk under the CSV log is a fault to report, never a stopped loop.
+            try:
+                log(tick)
+            except OSError as exc:
+                log_failing = True
+                health.set("service.log_dir", f"{log.path}: {exc.strerror or exc}")
+            else:
+                if log_failing:
+                    log_failing = False
+                    health.set("service.log_dir", None)
+        printer(tick)
         # Stamped here, once: every sink puts the same wall time on the tick.
-        bus.submit(Item("tick", tick, data={"wall_time": time.time()}))
+        bus_ref[0].submit(Item("tick", tick, data={"wall_time": time.time()}))
         if writer is not None:
             writer.submit(persisted(False))
         if not ready:
             ready = notifier.ready() or not notifier.enabled
-        notifier.status(status_line(tick, cfg.time_unit))
+        notifier.status(status_line(tick, cfg.time_unit, health.sources()))
         gate.tick_completed(time.monotonic())
 
-    comp = compose(
-        cfg, source, clock=clock, decision=decision, stop=stop, on_tick=on_tick, on_event=on_event
+    checked = check(
+        cfg,
+        source,
+        args,
+        demo,
+        clock=clock,
+        stop=stop,
+        on_tick=on_tick,
+        on_event=on_event,
+        telemetry=telemetry,
     )
+    opts, store, comp = checked.opts, checked.store, checked.comp
+    if store is not None and store.warning:
+        err.write(f"chamber: {store.warning}\n")
     built, parts, loop = comp.built, comp.parts, comp.loop
     loop_ref.append(loop)
+    who = f"chamber: {opts.chamber_id}"
+
+    say_lock = threading.Lock()
+
+    def say(line: str) -> None:
+        with say_lock:
+            err.write(f"{who}: {line}\n")
+            err.flush()
+
+    def faults_changed(active: list[dict[str, Any]]) -> None:
+        if bus_ref:
+            bus_ref[0].submit(Item("status", data={"faults": active}))
+            bus_ref[0].submit(Item("event", data={"kind": "faults", "data": {"active": active}}))
+
+    health = Health(
+        say,
+        effects=FAULT_EFFECTS,
+        clock=time.monotonic if fault_clock is None else fault_clock,
+        on_change=faults_changed,
+    )
     p, m = built.model.n_outputs, built.model.n_inputs
     printer = TickPrinter(
         out,
@@ -469,51 +615,68 @@ def run(
         u_min=built.u_min,
         u_max=built.u_max,
     )
-
     log: TickLog | None = None
-    if opts.log_dir is not None:
-        try:
-            opts.log_dir.mkdir(parents=True, exist_ok=True)
-            log = TickLog.create(opts.log_dir, opts.chamber_id, p, m)
-        except OSError as exc:
-            problem = f"cannot write a log in {str(opts.log_dir)!r}: {exc.strerror or exc}"
-            raise _log_dir_error(opts.log_dir_from, source, problem) from None
-    sinks: list[Callable[[Tick], None]] = [printer] if log is None else [log, printer]
-    writer = None if store is None else StateWriter(store)
+    writer: StateWriter | None = None
+    bus: Bus | None = None
+    dash: DemoDashboard | None = None
+    signals = _Signals(stop)
+    summary = None
+    ran = False
+    notifier = Notifier()
+    gate = WatchdogGate(notifier)
 
     def persisted(clean: bool) -> dict[str, object]:
         return dict(loop.persistent_state(), wall_time=time.time(), clean_exit=clean)
 
-    # systemd (Type=notify): READY=1 after the first completed tick, one STATUS= line a
-    # tick, and the watchdog petted by completed ticks only, on the wall clock.
-    notifier = Notifier()
-    gate = WatchdogGate(notifier)
-    tick_wall_s = cfg.sample_time * cfg.seconds_per_unit / (opts.speed or 1.0)
-    if not gate.covers_period(tick_wall_s):
-        err.write(
-            f"chamber: {opts.chamber_id}: warning: a tick every {tick_wall_s:g} s is more "
-            f"than half the systemd watchdog ({gate.interval_s:g} s); raise WatchdogSec\n"
-        )
-
-    meta = records.Meta(
-        opts.chamber_id,
-        cfg.time_unit,
-        cfg.sample_time,
-        tuple(parts.channel_names),
-        tuple(parts.actuator_names),
-        tuple(c.unit for c in cfg.channels) or ("",) * p,
-    )
-    bus = make_bus(cfg, opts, meta, config_body(cfg, source, built, parts), loop_ref, telemetry)
-    bus_ref.append(bus)
-    signals = _Signals(stop)
-    who = f"chamber: {opts.chamber_id}"
-    summary = None
-    bus.start()
-    dash: DemoDashboard | None = None
-    if demo and telemetry and cfg.telemetry.zenoh and dashboard_kind(args) != "off":
-        dash = DemoDashboard(dashboard_kind(args), opts.chamber_id, cfg.telemetry.listen[0], err)
-    mcap = next((x for x in bus.sinks if isinstance(x, McapSink)), None)
+    # The device first: no file, session or thread exists yet, so a failed open leaves nothing
+    # behind; from here on the `finally` below makes the outputs safe and closes it.
     try:
+        loop.open()
+    except DriverFault as exc:
+        loop.close()
+        return startup.open_failed(cfg, source, exc, err)
+    except BaseException:
+        loop.close()
+        raise
+
+    try:
+        if opts.log_dir is not None:
+            try:
+                opts.log_dir.mkdir(parents=True, exist_ok=True)
+                log = TickLog.create(opts.log_dir, opts.chamber_id, p, m)
+            except OSError as exc:
+                problem = f"cannot write a log in {str(opts.log_dir)!r}: {exc.strerror or exc}"
+                raise _log_dir_error(opts.log_dir_from, source, problem) from None
+        if store is not None:
+            writer = StateWriter(
+                store, report=lambda problem: health.set("service.state_file", problem)
+            )
+
+        # systemd (Type=notify): READY=1 after the first completed tick, one STATUS= line
+        # a tick, and the watchdog petted by completed ticks only, on the wall clock.
+        tick_wall_s = cfg.sample_time * cfg.seconds_per_unit / (opts.speed or 1.0)
+        if not gate.covers_period(tick_wall_s):
+            err.write(
+                f"{who}: warning: a tick every {tick_wall_s:g} s is more than half the "
+                f"systemd watchdog ({gate.interval_s:g} s); raise WatchdogSec\n"
+            )
+
+        meta = records.Meta(
+            opts.chamber_id,
+            cfg.time_unit,
+            cfg.sample_time,
+            tuple(parts.channel_names),
+            tuple(parts.actuator_names),
+            tuple(c.unit for c in cfg.channels) or ("",) * p,
+        )
+        body = config_body(cfg, source, built, parts)
+        bus = make_bus(cfg, opts, meta, body, loop_ref, telemetry, health)
+        bus_ref.append(bus)
+        bus.start()
+        if demo and telemetry and cfg.telemetry.zenoh and dashboard_kind(args) != "off":
+            dash = DemoDashboard(
+                dashboard_kind(args), opts.chamber_id, cfg.telemetry.listen[0], err
+            )
         # Handlers go in before the first line is printed: from then on a signal stops
         # the run the clean way, whatever it is doing.
         with signals.installed():
@@ -532,6 +695,7 @@ def run(
             elif log is not None:
                 err.write(f"{who}: logging to {log.path}\n")
             printer.write_header()
+            ran = True
             summary = loop.run(opts.duration)
     except LoopFault as exc:
         err.write(f"{who}: stopped: {exc}; outputs safe\n")
@@ -544,9 +708,12 @@ def run(
             os.dup2(devnull, sys.stdout.fileno())
         return 0
     finally:
+        if not ran:
+            loop.close()  # opened above, never run: outputs safe, the driver closed
         notifier.stopping()
         notifier.close()
-        bus.close()
+        if bus is not None:
+            bus.close()
         if dash is not None:
             dash.close()
         if log is not None:
@@ -556,7 +723,7 @@ def run(
             # policy. A start that failed is no clean stop: the saved state stays as it was.
             writer.close(persisted(True) if summary is not None else None)
 
-    assert summary is not None
+    assert summary is not None and bus is not None
     unit = cfg.time_unit
     at = "" if summary.last is None else f" at t = {summary.last.t:g} {unit}"
     how = f"stopped by {signals.name}" if summary.reason == "stopped" else "done"
@@ -568,15 +735,28 @@ def run(
         alarms = f"; SAFE since t = {first.t:g} {unit}: " + "; ".join(
             f"{a.code}: {a.message}" for a in summary.alarms
         )
+    mcap = next((x for x in bus.sinks if isinstance(x, McapSink)), None)
     if mcap is not None and mcap.files:
         err.write(f"{who}: MCAP log: {', '.join(str(f) for f in mcap.files)}\n")
     dropped = f", {bus.dropped} telemetry items dropped" if bus.dropped else ""
+    failing = health.sources()
+    still = f"; still failing: {', '.join(failing)}" if failing else ""
     err.write(
         f"{who}: {how}{at} ({summary.ticks} ticks, {summary.overruns} skipped{dropped})"
-        f"{alarms}; outputs safe\n"
+        f"{alarms}{still}; outputs safe\n"
     )
     err.flush()
     return 1 if summary.alarms else 0
 
 
-__all__ = ["DEMO_SPEED", "RunOptions", "make_clock", "make_driver", "options", "run"]
+__all__ = [
+    "DEMO_SPEED",
+    "Checked",
+    "RunOptions",
+    "check",
+    "check_config",
+    "make_clock",
+    "make_driver",
+    "options",
+    "run",
+]

@@ -76,11 +76,24 @@ class StateStore:
 
 
 class StateWriter:
-    """Writes the latest state off the loop's thread (latest wins; never blocks a tick)."""
+    """Writes the latest state off the loop's thread (latest wins; never blocks a tick).
 
-    def __init__(self, store: StateStore, min_interval_s: float = 1.0) -> None:
+    A save that fails is counted (``errors``, ``last_error``) and, with ``report``, said:
+    ``report(problem)`` after every failed save, ``report(None)`` after the first save
+    that works again (chamber.health; called on the writer's thread).
+    """
+
+    def __init__(
+        self,
+        store: StateStore,
+        min_interval_s: float = 1.0,
+        *,
+        report: Callable[[str | None], None] | None = None,
+    ) -> None:
         self.store = store
         self.min_interval_s = min_interval_s
+        self.report = report
+        self._failing = False
         self._pending: dict[str, Any] | None = None
         self._cv = threading.Condition()
         self._closed = False
@@ -113,6 +126,15 @@ class StateWriter:
             except (OSError, TypeError, ValueError) as exc:
                 self.errors += 1
                 self.last_error = str(exc)
+                self._failing = True
+                if self.report is not None:
+                    why = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
+                    self.report(f"cannot save the state to {str(self.store.path)!r}: {why}")
+            else:
+                if self._failing:
+                    self._failing = False
+                    if self.report is not None:
+                        self.report(None)
             last = time.monotonic()
 
     def close(self, final: dict[str, Any] | None = None) -> None:

@@ -5,7 +5,12 @@ Every session this project opens goes through ``config_dict`` / ``open_session``
 - ``mode``: ``"peer"`` (the service's default), ``"client"`` (``chamber cmd``, dashboards
   behind a router) or ``"router"`` (``chamber router``). A client never listens: its
   ``listen`` endpoints are ignored.
-- ``listen`` / ``connect``: zenoh endpoints, e.g. ``tcp/127.0.0.1:7447`` (CONTRACT.md §5).
+- ``listen`` / ``connect``: zenoh endpoints, e.g. ``tcp/127.0.0.1:7447`` (CONTRACT.md §5),
+  checked by ``check_endpoint`` before zenoh sees them (zenoh itself takes any
+  ``proto/text`` and only times out on it): ``tcp/``, ``udp/``, ``tls/``, ``quic/`` or
+  ``ws/`` with ``HOST:PORT`` (a name, an IPv4 address or ``[IPv6]``; port 1..65535, 0 too
+  for a listener: any free port), or ``unixsock-stream/PATH``; zenoh's ``?metadata`` and
+  ``#config`` suffixes may follow.
 - Multicast scouting is always off (``scouting/multicast/enabled = false``): a session
   talks to the endpoints it is given and nothing else on the lab network.
 - A router with nothing to connect to opens at once (``scouting/delay = 0``).
@@ -37,10 +42,18 @@ from typing import Any
 
 import zenoh
 
+from chamber import inputs
+
 MODES = ("peer", "client", "router")
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
-_ENDPOINT = re.compile(r"^[a-z0-9\-]+/\S+$")
+# Endpoint grammar (see the docstring): the protocols addressed by HOST:PORT, and by PATH.
+HOST_PORT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+PATH_PROTOCOLS = ("unixsock-stream",)
+_HOST_PORT = re.compile(
+    r"(?P<host>\[[0-9A-Fa-f:.]+(%[\w.\-]+)?\]|[A-Za-z0-9_.\-]+):(?P<port>[0-9]{1,5})"
+)
+_GRAMMAR = "PROTO/HOST:PORT with PROTO tcp, udp, tls, quic or ws, or unixsock-stream/PATH"
 _LOCATION = re.compile(r"\s+at /\S+\.rs:\d+\.?")
 
 
@@ -62,6 +75,9 @@ class UsrPwd:
 def read_password(path: str | Path) -> str:
     """The first line of a password file (a trailing newline is not part of it)."""
     p = Path(path)
+    problem = inputs.problem(p)
+    if problem is not None:
+        raise SessionError(f"cannot read the password file {str(p)!r}: {problem}")
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
@@ -87,13 +103,34 @@ def one_line(exc: BaseException) -> str:
     return " ".join(text.split()) or type(exc).__name__
 
 
-def _endpoints(what: str, endpoints: Sequence[str]) -> list[str]:
+def check_endpoint(endpoint: object, *, listen: bool = False) -> str | None:
+    """What is wrong with a zenoh endpoint (one line, starting with its repr), or None."""
+    if not isinstance(endpoint, str) or not endpoint or any(c.isspace() for c in endpoint):
+        return f"{endpoint!r} is not an endpoint like {DEFAULT_ENDPOINT}"
+    proto, slash, rest = endpoint.partition("/")
+    address = rest.partition("#")[0].partition("?")[0]
+    if not slash or proto not in HOST_PORT_PROTOCOLS + PATH_PROTOCOLS:
+        return f"{endpoint!r} is not an endpoint like {DEFAULT_ENDPOINT} ({_GRAMMAR})"
+    if proto in PATH_PROTOCOLS:
+        return None if address else f"{endpoint!r}: {proto}/ needs a socket path"
+    m = _HOST_PORT.fullmatch(address)
+    if m is None:
+        return f"{endpoint!r} is not an endpoint like {DEFAULT_ENDPOINT}: {proto}/ needs HOST:PORT"
+    lowest = 0 if listen else 1
+    if not lowest <= int(m["port"]) <= 65535:
+        return f"{endpoint!r}: the port must be {lowest}..65535"
+    return None
+
+
+def check_endpoints(what: str, endpoints: Sequence[str], *, listen: bool = False) -> list[str]:
+    """The endpoints as a list, each checked; SessionError names ``what`` (a key or a flag)."""
     if isinstance(endpoints, str):
         endpoints = [endpoints]
     out = []
     for ep in endpoints:
-        if not isinstance(ep, str) or not _ENDPOINT.match(ep):
-            raise SessionError(f"{what}: {ep!r} is not an endpoint like {DEFAULT_ENDPOINT}")
+        problem = check_endpoint(ep, listen=listen)
+        if problem is not None:
+            raise SessionError(f"{what}: {problem}")
         out.append(ep)
     return out
 
@@ -111,8 +148,8 @@ def config_dict(
     """The zenoh configuration, as the JSON object ``Config.from_json5`` reads."""
     if mode not in MODES:
         raise SessionError(f"mode {mode!r}: use one of {', '.join(MODES)}")
-    listen_eps = [] if mode == "client" else _endpoints("listen", listen)
-    connect_eps = _endpoints("connect", connect)
+    listen_eps = [] if mode == "client" else check_endpoints("listen", listen, listen=True)
+    connect_eps = check_endpoints("connect", connect)
     if mode == "client" and not connect_eps:
         raise SessionError("a client needs at least one connect endpoint")
     gossip = mode == "peer" and usrpwd is None
@@ -187,6 +224,8 @@ __all__ = [
     "MODES",
     "SessionError",
     "UsrPwd",
+    "check_endpoint",
+    "check_endpoints",
     "close_quietly",
     "config_dict",
     "credentials",

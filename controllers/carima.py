@@ -107,12 +107,16 @@ def diophantine_prediction(
     fy = np.zeros((len(js), fs[0].size))
     for row, j in enumerate(js):
         eb = np.convolve(es[j - 1], b)  # coefficient l multiplies Δu(k + j - d - 1 - l)
-        for l_, c in enumerate(eb):
-            t = j - d - 1 - l_  # the move's time relative to k
-            if t >= 0:
-                g[row, t] = c
-            else:
-                hdu[row, -t - 1] = c
+        # Coefficient l moves at t = j - d - 1 - l relative to k: the first j - d of them
+        # are future moves (t >= 0, in reverse order), the rest past ones, Δu(k - 1 - s)
+        # with s = l - (j - d). Copied as slices: a loop per coefficient is O((d + N)^2)
+        # interpreter steps over a horizon.
+        split = j - d
+        if split > 0:
+            g[row, :split] = eb[split - 1 :: -1]
+            hdu[row, : eb.size - split] = eb[split:]
+        else:
+            hdu[row, -split : eb.size - split] = eb
         fy[row] = fs[j - 1]
     return DiophantinePrediction(js, g, fy, hdu)
 
@@ -316,6 +320,40 @@ def carima_model(
     )
 
 
+def block_sizes(
+    num: Sequence[Sequence[Array | Sequence[float]]],
+    den: Sequence[Sequence[Array | Sequence[float]]],
+    delays: Array | Sequence[Sequence[int]],
+) -> tuple[list[int], list[int]]:
+    """(v_i, d_i) of ``carima_model`` for the same arguments, without building it.
+
+    v_i = max(deg Ã_i, max_j deg z^-d_ij B_ij, 1) states per output, deg Ã_i = deg A_i + 1
+    and deg z^-d_ij B_ij = d_ij + deg N_ij + deg A_i - deg D_ij; d_i the output delays of
+    Algorithm 1. Only the common denominators are computed (from the elements' roots),
+    so sizing a model is cheap however long its delays: the model itself is O(nx²).
+    Raises ValueError as ``carima_model`` would for a malformed model.
+    """
+    n = len(num)
+    if n == 0 or len(den) != n or any(len(r) == 0 for r in num):
+        raise ValueError("the model needs at least one output and one input")
+    m = len(num[0])
+    dl = np.asarray(delays, dtype=int).reshape(n, m)
+    sizes: list[int] = []
+    out_delays: list[int] = []
+    for i in range(n):
+        row = [
+            _element(np.asarray(num[i][j]), np.asarray(den[i][j]), int(dl[i, j])) for j in range(m)
+        ]
+        live = [e for e in row if not e[3]]
+        if not live:
+            raise ValueError(f"output {i + 1} is moved by no input (every element is zero)")
+        deg_a = _lcm([e[1] for e in live])[0].size - 1
+        deg_b = max(d + (nij.size - 1) + deg_a - (dij.size - 1) for nij, dij, d, _ in live)
+        sizes.append(max(deg_a + 1, deg_b, 1))
+        out_delays.append(max(d for _, _, d, _ in live))
+    return sizes, out_delays
+
+
 def observer_gain(model: CarimaModel, c_polys: Sequence[Array]) -> Array:
     """D = diag(D_i), D_i = c_i - ã_i (5.2): A - D H is then the companion of C_i per block."""
     if len(c_polys) != model.n:
@@ -380,9 +418,9 @@ def prediction_matrices(
         ha = ha @ a
     f = f_bar @ a
     g = np.zeros((big_n * n, nu * m))
-    for j in range(big_n):
-        for col in range(min(j + 1, nu)):
-            g[j * n : (j + 1) * n, col * m : (col + 1) * m] = markov[j - col]
+    for col in range(nu):
+        # Block column col holds markov[j - col] in block row j >= col.
+        g[col * n :, col * m : (col + 1) * m] = markov[: big_n - col].reshape(-1, m)
     return Predictions(f_bar=f_bar, f=f, g=g, markov=markov)
 
 
@@ -404,11 +442,8 @@ def psi_weights(
     big_n = max(ni)
     if big_n < 1:
         raise ValueError("every output has an empty window (p_i = d_i = 0)")
-    n = len(ni)
-    psi = np.zeros(big_n * n)
-    for k in range(1, big_n + 1):
-        for i in range(n):
-            psi[(k - 1) * n + i] = 1.0 if k <= ni[i] else 0.0
+    steps = np.arange(1, big_n + 1)[:, None]
+    psi = (steps <= np.asarray(ni)[None, :]).astype(float).reshape(-1)
     return psi, big_n
 
 
@@ -437,6 +472,7 @@ __all__ = [
     "CarimaModel",
     "DiophantinePrediction",
     "Predictions",
+    "block_sizes",
     "carima_model",
     "diophantine",
     "diophantine_prediction",

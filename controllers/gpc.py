@@ -122,6 +122,31 @@ def design(
     )
 
 
+def design_bytes(order: int, delay_steps: int, horizon: int, control_horizon: int = 1) -> int:
+    """An upper estimate of the memory ``design`` and ``Gpc`` take at their peak, in bytes.
+
+    order bounds deg A and deg B, d = delay_steps, N = horizon, J = d + N the last step.
+    The Diophantine recursion keeps every E_j (j = 1..J coefficients: J²/2 floats) and
+    the prediction holds G with N columns before the first Nu are kept (N² floats), H on
+    the d + deg B past increments (N (d + deg B)) and F (N (deg A + 1)); the telemetry
+    prediction ŷ(k+d|k) repeats the recursion up to d while G is alive. The peak is the
+    larger of the two phases, with a quarter added for what the count leaves out (array
+    headers, temporaries, the gains as lists).
+    """
+    n, d, big_n = max(int(order), 1), max(int(delay_steps), 0), max(int(horizon), 1)
+    nu = max(int(control_horizon), 1)
+    j = d + big_n
+    header = 112  # bytes of one small ndarray beside its data
+
+    def recursion(steps: int) -> int:  # E_j and F_j for j = 1..steps
+        return 4 * steps * (steps + 1) + steps * (2 * header + 8 * (n + 2))
+
+    prediction = 8 * big_n * (big_n + d + 2 * n + 2)  # G (N x N), H, F
+    gain = 8 * 3 * nu * big_n  # Gᵀ weighted, (GᵀG + λI)^-1 Gᵀ and a copy
+    peak = prediction + max(recursion(j), recursion(d), gain)
+    return int(1.25 * peak) + (64 << 10)
+
+
 class Gpc:
     """The unconstrained GPC above, saturation-aware; 1-element arrays in and out."""
 
@@ -186,4 +211,4 @@ class Gpc:
         return {"u_c": self._unsat, "y_pred": self._y_pred}
 
 
-__all__ = ["Gpc", "GpcDesign", "design"]
+__all__ = ["Gpc", "GpcDesign", "design", "design_bytes"]

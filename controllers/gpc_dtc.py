@@ -251,7 +251,22 @@ def design(
             if not any(
                 abs(q - kp) <= _POLE_MATCH_TOL * max(1.0, abs(kp)) for row in mdl.poles for q in row
             ):
-                raise ValueError(f"keep_poles: {kp:g} is not a pole of the model")
+                poles = (
+                    ", ".join(
+                        sorted(
+                            {
+                                f"{q.real:.6g}" if q.imag == 0 else f"{q.real:.6g}{q.imag:+.6g}j"
+                                for row in mdl.poles
+                                for q in row
+                            }
+                        )
+                    )
+                    or "none"
+                )
+                raise ValueError(
+                    f"keep_poles: {kp:g} is not a pole of the model (its poles: {poles}; "
+                    f"matched within {_POLE_MATCH_TOL:g} relative)"
+                )
 
     kept = [_kept(mdl.poles[i], keep_pole_radius, keep_poles) for i in range(n)]
     c = [
@@ -298,6 +313,64 @@ def design(
         pred_rows=pred_rows,
         pred_from_y=pred_from_y,
     )
+
+
+def design_bytes(
+    states: Sequence[int],
+    m: int,
+    horizon: int,
+    control_horizon: int = 1,
+    *,
+    qp: bool = False,
+    output_rows: int = 0,
+) -> int:
+    """An upper estimate of the memory ``design``, the controller (``GpcDtc``, or
+    ``GpcDtcQp`` with ``qp``) and ``as_dict`` take at their peak, in bytes.
+
+    states are the v_i of the model's blocks (``carima.block_sizes``): nx = Σ v_i states,
+    n = len(states) outputs, m inputs, N = horizon = max_i (p_i + d_i), Nu the control
+    horizon; NN = N n prediction rows, M = m Nu moves. What grows, in floats:
+
+    - the model's A (nx², dense although block-companion) and the gain the design keeps
+      ((GᵀΨG + Λ)^-1 GᵀΨ, M·NN), for the whole build;
+    - while the gain is formed: F̄ and F (NN·nx each), G (NN·M) and two M·NN products;
+    - the controller: its one-product tick matrix ((nx + m + n)(nx + m + 2n)) beside
+      A - D H and D H (nx² each);
+    - the analysis H_r, V (``as_dict``): the observable responses at K >= nx + 2 points
+      of the unit circle, complex, K·v_i·(1 + 2m) per block;
+    - with ``qp``, the QP form on z (nz = nx + 2m + 2n + 1 entries): the maps of z (nz²,
+      nx·nz, and NN·nz for the free response, W and h), and the QP's tick matrix
+      ((nz + M + 2 n_c)·nz, n_c constraints: moves, rates, and the ``output_rows``
+      prediction rows under an output limit that some input reaches).
+
+    The peak is the largest of these phases, with a quarter added for what the count
+    leaves out (temporaries, headers, the printed design).
+    """
+    v = [max(int(x), 1) for x in states]
+    n, mm, nu = max(len(v), 1), max(int(m), 1), max(int(control_horizon), 1)
+    nx, big_n = sum(v), max(int(horizon), 1)
+    rows, moves = big_n * n, mm * nu
+    kept = nx * nx + moves * rows + rows + nx * (4 * mm + 3 * n)
+    predictions = rows * (2 * nx + moves) + big_n * n * mm
+    gain = predictions + 3 * moves * rows
+    tick = (nx + mm + n) * (nx + mm + 2 * n)
+    controller = 2 * nx * nx + tick
+    k = 1 << int(np.ceil(np.log2(nx + 2)))
+    analysis = 2 * k * (max(v) * (1 + 2 * mm) + 4 * mm * mm + 4 * n * mm)
+    phases = [nx * nx + predictions, nx * nx + gain, kept + controller, kept + tick + analysis]
+    if qp:
+        nz = nx + 2 * mm + 2 * n + 1
+        n_out = max(int(output_rows), 0)
+        n_c = 2 * moves + n_out
+        qp_tick = (nz + moves + 2 * n_c + mm + n) * nz
+        form = rows * (moves + nz) + nz * nz + (nx + mm + moves) * nz + moves * moves
+        phases += [
+            kept + nz * nz + 2 * nx * nx + 5 * nx * nz,
+            kept + nz * nz + 2 * nx * nz + predictions + rows * (moves + 3 * nz) + moves * rows,
+            kept + form + nz * nz + 2 * n_c * nz + 3 * n_out * nz + qp_tick + 2 * rows * moves,
+            kept + form + qp_tick + analysis,
+        ]
+    return int(1.25 * 8 * max(phases)) + (64 << 10)
 
 
 # ------------------------------------------------------------------ analysis (5.24)-(5.26)
@@ -685,6 +758,7 @@ __all__ = [
     "QpForm",
     "TfMatrix",
     "design",
+    "design_bytes",
     "gains",
     "qp_form",
     "robustness_filter",

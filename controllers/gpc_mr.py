@@ -192,6 +192,69 @@ def prediction_model(
     return PredictionModel(a_t, tuple(b_t), cc, tuple(delays), am, bm, dv)
 
 
+def state_size(elements: Sequence[Element]) -> int:
+    """n of ``prediction_model(elements)`` (C = 1), without building the model.
+
+    n = max(deg Ã, max_j deg B̃_j): deg Ã = deg A + 1 and deg B̃_j = 1 + d_j + deg N_j +
+    deg A - deg D_j, A the common denominator. Only A is computed (from the elements'
+    roots), so sizing is cheap however long the dead times: the model itself is O(n²).
+    """
+    if not elements:
+        raise ValueError("the model needs at least one input")
+    nums = [poly.trim(np.asarray(num, dtype=float)) for num, _, _ in elements]
+    dens = [poly.trim(np.asarray(den, dtype=float)) for _, den, _ in elements]
+    deg_a = _common_denominator(dens)[0].size - 1
+    deg_b = [
+        1 + int(d) + (nj.size - 1) + deg_a - (dj.size - 1)
+        for nj, dj, (_, _, d) in zip(nums, dens, elements, strict=True)
+    ]
+    return max(deg_a + 1, *deg_b, 1)
+
+
+def design_bytes(
+    states: int,
+    m: int,
+    rows: int,
+    last: int,
+    control_horizon: int,
+    *,
+    qp: bool = False,
+    output_rows: int = 0,
+) -> int:
+    """An upper estimate of the memory ``predictive_design``, the controller (``GpcMr``,
+    or ``GpcMrQp`` with ``qp``) and ``as_dict`` take at their peak, in bytes.
+
+    n = states (``state_size``), m inputs, rows = N2 - N1 + 1 predicted steps, last = N2,
+    Nu the control horizon; M = m Nu moves, nz = n + m + 3 entries of z. What grows, in
+    floats: the observer's Ã (n², dense although companion) and the step's maps of z
+    (s_z and its products, 3 n·nz); F (rows·n), G (rows·M) and the Markov parameters
+    (2 last·m); the free response f_z with W and their difference (3 rows·nz); the cost's
+    M x M matrices (7 M²); with ``qp``, the QP's tick matrix ((nz + M + 2 n_c)·nz, n_c
+    constraints: moves, rates and the ``output_rows`` predicted steps under an output
+    limit that some input reaches) beside the constraint rows. The peak is the largest
+    phase, with a quarter added for what the count leaves out (temporaries, headers, the
+    printed design).
+    """
+    n, mm = max(int(states), 1), max(int(m), 1)
+    ny, n2, nu = max(int(rows), 1), max(int(last), 1), max(int(control_horizon), 1)
+    moves, nz = mm * nu, n + mm + 3
+    kept = n * n + ny * (n + moves + nz) + moves * moves + (moves + n + mm) * nz
+    build = (
+        n * n + 2 * (n2 + 1) * mm + ny * (n + 2 * moves) + 7 * moves * moves + 4 * n * nz
+        + 3 * ny * nz
+    )  # fmt: skip
+    phases = [build, kept + (n + mm + 1) * nz]
+    if qp:
+        n_out = max(int(output_rows), 0)
+        n_c = 2 * moves + n_out
+        qp_tick = (nz + moves + 2 * n_c + mm + 1) * nz
+        phases.append(
+            kept + 2 * moves * moves + 2 * ny * moves + 2 * n_out * moves + nz * nz
+            + 2 * n_c * nz + 3 * n_out * nz + qp_tick
+        )  # fmt: skip
+    return int(1.25 * 8 * max(phases)) + (64 << 10)
+
+
 # ------------------------------------------------------------------------------ design
 
 
@@ -696,8 +759,10 @@ __all__ = [
     "PredictionModel",
     "PredictiveDesign",
     "design",
+    "design_bytes",
     "design_gpc",
     "design_gpc2",
     "prediction_model",
     "predictive_design",
+    "state_size",
 ]

@@ -164,7 +164,9 @@ def divide_exact(q: Array, d: Array, rtol: float = 1e-7) -> Array:
 
     Solved as a least-squares problem on the convolution matrix rather than by long
     division: the recursion of a long division by an unstable or integrating factor
-    amplifies the rounding of q.
+    amplifies the rounding of q. The matrix is len(q) x len(q): for short polynomials
+    only (the common denominators of a model); ``divide_by_roots`` divides a long one,
+    one that spans a dead time, in O(len q) per root.
     """
     q = np.asarray(q, dtype=float)
     d = trim(d)
@@ -176,6 +178,49 @@ def divide_exact(q: Array, d: Array, rtol: float = 1e-7) -> Array:
         conv[j : j + len(d), j] = d
     r, *_ = np.linalg.lstsq(conv, q, rcond=None)
     resid = float(np.max(np.abs(conv @ r - q)))
+    if resid > rtol * max(1.0, float(np.max(np.abs(q)))):
+        raise ValueError(f"exact cancellation failed (residual {resid:.3g})")
+    return r
+
+
+def divide_by_roots(q: Array, roots: Sequence[complex], rtol: float = 1e-7) -> Array:
+    """r with prod_i (1 - p_i z^-1) · r = q, when that factor divides q; raises if not.
+
+    One synthetic division per root p, O(len q) each: O(d·n) in all for a polynomial
+    spanning a dead time of d samples and n roots, where a solve on the convolution
+    matrix (``divide_exact``) costs O(d^2) memory and O(d^3) time. With x = z^-1 and
+    q = (1 - p x) r, dividing from the lowest power up is the recursion
+
+        r_k = q_k + p r_(k-1)                       (|p| <= 1)
+
+    whose rounding grows like |p|^k for an unstable pole; for |p| > 1 the division runs
+    from the highest power down instead, on the reversed polynomials
+    x^(L-1) q(1/x) = -p (1 - x/p) x^(L-2) r(1/x):
+
+        r_(k-1) = (r_k - q_k) / p                   (|p| > 1)
+
+    whose gain |1/p| is below one. So no step amplifies the rounding of q (on the unit
+    circle, an integrator, neither direction does). Complex roots come in conjugate
+    pairs, so the quotient is real up to rounding and is taken real. The division is
+    exact only if the factor divides q: the product is multiplied back and must give q
+    to rtol, relative to q's largest coefficient (or 1), as in ``divide_exact``.
+    """
+    # Imported here: scipy.signal takes seconds to import, and only a design divides.
+    from scipy.signal import lfilter
+
+    q = np.asarray(q, dtype=float)
+    rs = [complex(p) for p in roots]
+    if len(q) - len(rs) <= 0:
+        raise ValueError("divisor has a higher degree than the dividend")
+    w: Array = q
+    for p in rs:
+        c: complex | float = p.real if p.imag == 0.0 else p
+        if abs(p) <= 1.0:
+            w = lfilter([1.0], [1.0, -c], w[:-1])
+        else:
+            w = lfilter([1.0], [1.0, -1.0 / c], w[:0:-1] / -c)[::-1]
+    r = np.array(np.real(w), dtype=float)
+    resid = float(np.max(np.abs(add(mul(from_roots(rs), r), -q))))
     if resid > rtol * max(1.0, float(np.max(np.abs(q)))):
         raise ValueError(f"exact cancellation failed (residual {resid:.3g})")
     return r

@@ -185,7 +185,11 @@ def design(
             cancelled.append((p, m - hits))
     for k in keep:
         if not any(abs(k - p) <= _POLE_MATCH_TOL * max(1.0, abs(p)) for p, _ in pole_groups):
-            raise ValueError(f"keep_poles: {_fmt(k)} is not a pole of the model")
+            poles = ", ".join(_fmt(p) for p, _ in pole_groups) or "none"
+            raise ValueError(
+                f"keep_poles: {_fmt(k)} is not a pole of the model (its poles: {poles}; "
+                f"matched within {_POLE_MATCH_TOL:g} relative)"
+            )
 
     # Conditions (3.12)-(3.14) on W = T Vden - N z^-d Vnum.
     conditions: dict[complex, int] = {}
@@ -209,11 +213,11 @@ def design(
         b_l.append(b)
     v_num = poly.solve_conditions(np.vstack(rows_l), np.concatenate(b_l))
 
-    # S with the cancellations done exactly.
-    dc = poly.from_roots([p for p, m in cancelled for _ in range(m)])
+    # S with the cancellations done exactly: q spans the dead time, so Dc is divided out
+    # root by root (O(d·n)), not by a solve on q's convolution matrix (O(d^2) memory).
     dk = poly.from_roots([p for p, m in kept for _ in range(m)])
     q = poly.add(poly.mul(f2_p, filter_den), -poly.shift(v_num, d))
-    r = poly.divide_exact(q, dc)
+    r = poly.divide_by_roots(q, [p for p, m in cancelled for _ in range(m)])
     s_den = poly.mul(dk, filter_den)
     s_num = poly.add(poly.mul(f1_p, s_den), poly.mul(n, r))
     s_num[0] = 0.0  # exactly: F1[0] = N[0] = 0, so S is strictly causal
@@ -231,6 +235,24 @@ def design(
         cancelled_poles=tuple(p for p, m in cancelled for _ in range(m)),
         kept_poles=tuple(p for p, m in kept for _ in range(m)),
     )
+
+
+def design_bytes(order: int, delay_steps: int) -> int:
+    """An upper estimate of the memory ``design``, ``Sdtc`` and ``as_dict`` take at their
+    peak, in bytes, for a model of ``order`` (deg D, deg N) and d = delay_steps.
+
+    Everything long spans the dead time, L = d + O(order) coefficients, and nothing is
+    O(d²) (R is divided out root by root). While designing: the conditions' columns
+    N z^-(d+j), one per cancelled pole and one more at z = 1, with their reversed copies
+    (2 (order + 1) L floats), q, R and S. Built: S (L), the controller's filter of S (a
+    ring buffer of 2 L, its taps as an array and as Python floats, the input history),
+    the Smith prediction's filter of as many taps (the same again, when the model has a
+    stable pole besides at most one integrator) and S printed as Python floats: up to
+    21 L floats. The larger of the two, with a fifth added for headers and temporaries.
+    """
+    n = max(int(order), 1)
+    length = max(int(delay_steps), 0) + 2 * n + 32
+    return int(1.2 * 8 * length * max(5 + 2 * (n + 1), 21)) + (32 << 10)
 
 
 def _fmt(p: complex) -> str:
@@ -323,4 +345,4 @@ class NaiveSdtc(Sdtc):
         return super().step1(r, y, self._unsat)
 
 
-__all__ = ["NaiveSdtc", "Sdtc", "SdtcDesign", "design", "filter_denominator"]
+__all__ = ["NaiveSdtc", "Sdtc", "SdtcDesign", "design", "design_bytes", "filter_denominator"]

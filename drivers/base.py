@@ -39,8 +39,21 @@ class Driver(Protocol):
     def close(self) -> None: ...
 
 
+@runtime_checkable
+class Probe(Protocol):
+    """A driver that can say what is connected without taking it over (an extension of
+    Driver, for `chamber check-config --probe`).
+
+    ``probe`` opens the device read only, identifies it, closes it again and returns one
+    line saying what it found; it drives no actuator. It raises what ``open`` raises
+    (``drivers.faults.HandshakeError``, ``DeviceMissing`` when nothing is there).
+    """
+
+    def probe(self) -> str: ...
+
+
 class DriverClosedError(RuntimeError):
     """read or write on a driver that is not open."""
 
 
-__all__ = ["Driver", "DriverClosedError", "Reading", "Vec"]
+__all__ = ["Driver", "DriverClosedError", "Probe", "Reading", "Vec"]

@@ -39,6 +39,12 @@ class ChannelMap:
     def open(self) -> None:
         self.device.open()
 
+    def probe(self) -> str:
+        probe = getattr(self.device, "probe", None)
+        if probe is None:
+            raise TypeError(f"a {type(self.device).__name__} cannot be probed")
+        return str(probe())
+
     def read(self, now: float) -> Reading:
         r = self.device.read(now)
         y = np.asarray(r.y, dtype=float).reshape(-1)

@@ -88,6 +88,16 @@ class EmulatedDriver:
         self.safe()
         self._open = False
 
+    def probe(self) -> str:
+        """What the emulation is; nothing is opened or advanced."""
+        p = self.plant
+        y = ", ".join(f"{v:.4g}" for v in np.asarray(p.output(), dtype=float).reshape(-1))
+        return (
+            f"emulated plant: {p.n_outputs} output(s) x {p.n_inputs} input(s), "
+            f"Ts = {p.ts:g}, output now {y}"
+            + (", with measurement noise" if self.noise is not None else "")
+        )
+
     # ------------------------------------------------------------------ emulator extras
 
     @property

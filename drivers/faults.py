@@ -23,4 +23,15 @@ class HandshakeError(DriverFault):
     """Opening found no device, or a device that did not identify as the one expected."""
 
 
-__all__ = ["DriverFault", "HandshakeError"]
+class DeviceMissing(HandshakeError):
+    """Nothing usable is where the configuration points: no such port, a path that is not
+    a serial port, no permission to open it, no NI-DAQmx installed, no such DAQ device.
+
+    A configuration or installation problem: trying again changes nothing until someone
+    acts, unlike a device that is there but fails (a ``HandshakeError``: no answer, the
+    wrong device, a port held by another process). The message says what is missing and
+    why, without the device's name in front (the caller names the config key).
+    """
+
+
+__all__ = ["DeviceMissing", "DriverFault", "HandshakeError"]

@@ -4,8 +4,12 @@ reconnect (drivers.serial_link), the open/close life cycle and the safe-off book
 A device driver adds its command set: ``_handshake(attempts)`` (identify the device, fail
 early with a ``HandshakeError`` naming the port), ``_outputs_off_checked()`` (drive every
 output off and confirm it), ``_reconnect()`` (what a reconnect attempt does),
-``_identity()`` (what ``status`` says of the device), and the Driver protocol's ``read``,
-``write`` and ``safe``.
+``_identity()`` (what ``status`` says of the device), ``_describe()`` (the same in one line,
+for ``probe``), and the Driver protocol's ``read``, ``write`` and ``safe``.
+
+``open`` on a path that cannot be a serial port at all (missing, a regular file, a device
+that is not a terminal, no permission) raises ``DeviceMissing``; every other failure to
+open or identify the device is a ``HandshakeError``.
 """
 
 from __future__ import annotations
@@ -15,13 +19,14 @@ import math
 import numpy as np
 
 from drivers.base import DriverClosedError, Reading, Vec
-from drivers.faults import DriverFault, HandshakeError
+from drivers.faults import DeviceMissing, DriverFault, HandshakeError
 from drivers.serial_link import ErrorBook, LinkState, LinkSupervisor, ReconnectPolicy
 from drivers.serial_port import (
     LineOverflow,
     LineTimeout,
     LineTransport,
     LinkLost,
+    PortUnavailable,
     SerialLineTransport,
 )
 
@@ -78,6 +83,9 @@ class SerialDevice:
     def _identity(self) -> dict[str, object]:
         raise NotImplementedError
 
+    def _describe(self) -> str:
+        raise NotImplementedError
+
     def safe(self) -> None:
         raise NotImplementedError
 
@@ -86,15 +94,9 @@ class SerialDevice:
     def open(self) -> None:
         if self._open:
             return
+        self._open_port()
         try:
-            self._t.open()
-        except LinkLost as exc:
-            raise HandshakeError(
-                f"{self.port}: cannot open the port: {exc}", device=self.port
-            ) from exc
-        try:
-            attempts = max(1, math.ceil(self.handshake_timeout_s / self.reply_timeout_s - 1e-9))
-            self._handshake(attempts)
+            self._identify()
             self._outputs_off_checked()
         except (HandshakeError, LinkLost, LineTimeout, LineOverflow) as exc:
             self._t.close()
@@ -104,6 +106,42 @@ class SerialDevice:
         self._applied[:] = 0.0
         self._open = True
         self.link.opened()
+
+    def probe(self) -> str:
+        """Open the port, identify the device, close the port; one line on what answered.
+
+        Read only: the identification request (TCLab ``VER``, the board's ``ID``) is all
+        that is sent; no output is written, the safe state included, so a device that
+        holds its outputs keeps them. Opening the port of an Arduino-based device (the
+        TCLab kit) restarts it, and it restarts with its heaters off: that is the port's
+        doing, not a command, and the line says so. A port the service holds is refused
+        (it is opened exclusively), so a probe never talks to a device in use. Raises
+        like ``open``.
+        """
+        if self._open:
+            return self._describe()
+        self._open_port()
+        try:
+            self._identify()
+        except (LinkLost, LineTimeout, LineOverflow) as exc:
+            raise HandshakeError(f"{self.port}: handshake failed: {exc}", device=self.port) from exc
+        finally:
+            self._t.close()
+        return self._describe()
+
+    def _open_port(self) -> None:
+        try:
+            self._t.open()
+        except PortUnavailable as exc:
+            raise DeviceMissing(str(exc), device=self.port) from exc
+        except LinkLost as exc:
+            raise HandshakeError(
+                f"{self.port}: cannot open the port: {exc}", device=self.port
+            ) from exc
+
+    def _identify(self) -> None:
+        attempts = max(1, math.ceil(self.handshake_timeout_s / self.reply_timeout_s - 1e-9))
+        self._handshake(attempts)
 
     def close(self) -> None:
         if self._open or self._t.is_open:

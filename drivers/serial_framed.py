@@ -356,6 +356,16 @@ class FramedBoardDriver(SerialDevice):
     def _identity(self) -> dict[str, object]:
         return {"board": None if self.board is None else vars(self.board)}
 
+    def _describe(self) -> str:
+        b = self.board
+        if b is None:
+            return f"chamber board on {self.port}: not identified"
+        watchdog = f"watchdog {b.watchdog_s:g} s" if b.watchdog_s > 0 else "no watchdog"
+        return (
+            f"chamber board on {self.port}: {b.model}, firmware {b.firmware}, "
+            f"protocol {b.protocol}, {watchdog}"
+        )
+
     # ------------------------------------------------------------------ internals
 
     def _accept_rd(self, f: Frame) -> SensorSample:

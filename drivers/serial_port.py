@@ -21,11 +21,18 @@ called, because on a pseudo-terminal or a stalled USB adapter it can block witho
 
 Errors. ``serial.SerialException`` and ``OSError`` from the port (an unplugged adapter, a
 path that does not exist, an I/O error, a write timeout) become ``LinkLost``; the transport
-closes itself, and ``open`` may be called again later.
+closes itself, and ``open`` may be called again later. An ``open`` that fails because the
+path cannot be a serial port at all (it does not exist, is a regular file, a directory or
+a device that is not a terminal, or may not be opened by this user) raises the subclass
+``PortUnavailable``, whose ``reason`` says which, so that a caller can tell a wrong
+configuration from a device that is there and failing (busy, hung, unplugged mid-open).
 """
 
 from __future__ import annotations
 
+import errno
+import os
+import stat
 import time
 from collections import deque
 from collections.abc import Callable, Iterable
@@ -52,6 +59,74 @@ class TransportError(Exception):
 
 class LinkLost(TransportError):
     """The port could not be opened, or failed on read or write (unplugged, I/O error)."""
+
+
+class PortUnavailable(LinkLost):
+    """``open`` found nothing that can be a serial port at that path; ``reason`` says why
+    ("No such file or directory", "not a serial port (a regular file)", ...)."""
+
+    def __init__(self, message: str, reason: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+# Errors of open(2) and of the first termios call that mean "not a serial port we may use"
+# rather than "a serial port that failed": the path, its kind or its permissions.
+_NOT_A_PORT = {
+    errno.ENOENT,
+    errno.ENOTDIR,
+    errno.EISDIR,
+    errno.ENOTTY,
+    errno.ENXIO,
+    errno.ENODEV,
+    errno.EACCES,
+    errno.EPERM,
+}
+
+
+def _errno_of(exc: BaseException) -> int | None:
+    """The errno behind a pyserial error: its own, or that of the OSError or termios.error
+    it was raised from (pyserial re-raises both as SerialException)."""
+    seen: BaseException | None = exc
+    for _ in range(4):
+        if seen is None:
+            return None
+        code = getattr(seen, "errno", None)
+        if isinstance(code, int):
+            return code
+        args = getattr(seen, "args", ())
+        if isinstance(seen, _TermiosError) and args and isinstance(args[0], int):
+            return int(args[0])
+        seen = seen.__cause__ or seen.__context__
+    return None
+
+
+def _kind(path: str) -> str:
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return "unknown"
+    if stat.S_ISREG(mode):
+        return "a regular file"
+    if stat.S_ISDIR(mode):
+        return "a directory"
+    if stat.S_ISCHR(mode):
+        return "a character device that is not a terminal"
+    return "not a device"
+
+
+def unavailable_reason(path: str, exc: BaseException) -> str | None:
+    """Why ``path`` cannot be a serial port, when ``exc`` (from opening it) says so; None
+    for a failure of a port that is there (busy, an I/O error)."""
+    code = _errno_of(exc)
+    if code not in _NOT_A_PORT:
+        return None
+    assert code is not None
+    if code in (errno.ENOTTY, errno.EISDIR):
+        return f"not a serial port ({_kind(path)})"
+    if code in (errno.EACCES, errno.EPERM):
+        return f"{os.strerror(code)} (is the user in the port's group, e.g. dialout?)"
+    return os.strerror(code)
 
 
 class LineTimeout(TransportError):
@@ -186,6 +261,9 @@ class SerialLineTransport:
             )
             ser.reset_input_buffer()
         except _PORT_ERRORS as exc:
+            reason = unavailable_reason(self._port, exc)
+            if reason is not None:
+                raise PortUnavailable(f"cannot open {self._port!r}: {reason}", reason) from exc
             raise LinkLost(f"cannot open {self._port}: {exc}") from exc
         self._ser = ser
         self._buf.clear()
@@ -422,10 +500,12 @@ __all__ = [
     "LineTimeout",
     "LineTransport",
     "LinkLost",
+    "PortUnavailable",
     "ScriptMismatch",
     "ScriptedPort",
     "SerialLineTransport",
     "Step",
     "TransportError",
     "scripted_transport",
+    "unavailable_reason",
 ]

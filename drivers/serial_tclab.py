@@ -192,6 +192,14 @@ class TclabDriver(SerialDevice):
     def _identity(self) -> dict[str, object]:
         return {"firmware": self.firmware}
 
+    def _describe(self) -> str:
+        # Said, because it is the one output change a probe cannot avoid: opening the
+        # port of an Arduino Uno restarts it, with its heaters off.
+        return (
+            f"TCLab on {self.port}: {self.firmware} (opening the port restarts an "
+            "Arduino kit, which starts with its heaters off)"
+        )
+
     # ------------------------------------------------------------------ internals
 
     def _handshake(self, attempts: int) -> None:

@@ -32,10 +32,16 @@ the switching thread, commands every actuator off (best effort), closes its task
 returns ``Reading(ok=False)`` / an all-off ``applied``. It retries on a later call once
 the backoff has passed on the ``now`` it is given — it never sleeps — and after
 ``ReconnectPolicy.max_attempts`` failed reconnects raises ``drivers.faults.DriverFault``
-(``HandshakeError`` when ``open`` finds no device), so the loop goes SAFE.
+(``HandshakeError`` when ``open`` finds no device), so the loop goes SAFE. ``open`` raises
+the ``DeviceMissing`` kind of HandshakeError when what it needs is not there at all: no
+NI-DAQmx installed (``DaqNotFoundError``), no device of that name (-200220) or one that
+cannot be accessed (-201003, unplugged): a problem of the installation or the config.
+
+``probe`` asks NI-DAQmx, through the backend's ``describe``, for its version and the
+device's product type and serial number; it creates no task, so nothing is written.
 
 All access to nidaqmx goes through ``DaqBackend``; ``NidaqmxBackend`` is the real one and
-imports nidaqmx only when it creates a task.
+imports nidaqmx only when it creates a task or describes a device.
 """
 
 from __future__ import annotations
@@ -54,7 +60,7 @@ import numpy as np
 
 from drivers.base import DriverClosedError, Reading, Vec
 from drivers.calibration import Calibration, HihHumidity
-from drivers.faults import DriverFault, HandshakeError
+from drivers.faults import DeviceMissing, DriverFault, HandshakeError
 
 Terminal = Literal["rse", "diff"]
 DriveType = Literal["open_collector", "active"]
@@ -233,8 +239,19 @@ class DoTask(Protocol):
     def close(self) -> None: ...
 
 
+@dataclass(frozen=True)
+class DaqDeviceInfo:
+    """What NI-DAQmx says of a device (``DaqBackend.describe``)."""
+
+    driver_version: str  # NI-DAQmx's, e.g. "23.5.0"
+    product_type: str  # e.g. "USB-6009"
+    serial_number: str  # as NI MAX shows it, e.g. "0x1A2B3C4D"
+
+
 class DaqBackend(Protocol):
     """Everything the driver does to nidaqmx. Tasks are created with every channel."""
+
+    def describe(self, device: str) -> DaqDeviceInfo: ...  # no task: touches no output
 
     def create_ai_task(self, device: str, inputs: Sequence[AnalogInput]) -> AiTask: ...
 
@@ -254,6 +271,17 @@ class NidaqmxBackend:
 
     def __init__(self, *, timeout_s: float = 0.5) -> None:
         self.timeout_s = timeout_s
+
+    def describe(self, device: str) -> DaqDeviceInfo:
+        import nidaqmx.system
+
+        v = nidaqmx.system.System.local().driver_version
+        dev = nidaqmx.system.Device(device)
+        return DaqDeviceInfo(
+            f"{v.major_version}.{v.minor_version}.{v.update_version}",
+            str(dev.product_type),
+            f"0x{int(dev.serial_num):08X}",
+        )
 
     def create_ai_task(self, device: str, inputs: Sequence[AnalogInput]) -> AiTask:
         import nidaqmx
@@ -516,6 +544,31 @@ def _daq_error_types() -> tuple[type[BaseException], ...]:
     return (nidaqmx.errors.Error,)
 
 
+# NI-DAQmx error codes (nidaqmx.error_codes.DAQmxErrors) that mean "no such device here".
+_INVALID_DEVICE_ID = -200220
+_DEV_CANNOT_BE_ACCESSED = -201003
+
+
+def _first_line(exc: BaseException) -> str:
+    # NI-DAQmx appends "Device Specified: ...", "Task Name: ...", "Status Code: ..." lines.
+    lines = str(exc).strip().splitlines()
+    return lines[0].strip() if lines else type(exc).__name__
+
+
+def missing_reason(exc: BaseException) -> str | None:
+    """Why the device is not there at all, when a nidaqmx error says so; else None."""
+    import nidaqmx.errors
+
+    if isinstance(exc, nidaqmx.errors.DaqNotFoundError):
+        return "NI-DAQmx is not installed on this machine (nidaqmx found no NI-DAQmx runtime)"
+    code = getattr(exc, "error_code", None)
+    if code == _INVALID_DEVICE_ID:
+        return f"NI-DAQmx knows no such device ({_first_line(exc)})"
+    if code == _DEV_CANNOT_BE_ACCESSED:
+        return f"the device is not connected ({_first_line(exc)})"
+    return None
+
+
 class Usb6009Driver:
     """An NI USB-6009 with analog inputs, AO duty outputs and time-proportioned DO lines."""
 
@@ -592,7 +645,31 @@ class Usb6009Driver:
             self._record("open", exc)
             self._state = LinkState.FAULTED
             self._fault_reason = f"USB-6009 {self.device!r} could not be opened: {exc}"
-            raise HandshakeError(self._fault_reason, device=self.device) from exc
+            raise self._open_error(exc) from exc
+
+    def probe(self) -> str:
+        """NI-DAQmx's version and the device's product type and serial number, in one line.
+
+        Read only: no task is created, so nothing is written to the device and whatever
+        its outputs hold stays as it is. Raises ``DeviceMissing`` (no NI-DAQmx, no such
+        device) or ``HandshakeError`` like ``open``.
+        """
+        try:
+            info = self.backend.describe(self.device)
+        except self._errors as exc:
+            raise self._open_error(exc) from exc
+        return (
+            f"NI-DAQmx {info.driver_version}, device {self.device!r}: "
+            f"{info.product_type}, serial {info.serial_number}"
+        )
+
+    def _open_error(self, exc: BaseException) -> HandshakeError:
+        why = missing_reason(exc)
+        if why is not None:
+            return DeviceMissing(f"cannot open USB-6009 {self.device!r}: {why}", device=self.device)
+        return HandshakeError(
+            f"USB-6009 {self.device!r} could not be opened: {_first_line(exc)}", device=self.device
+        )
 
     def read(self, now: float) -> Reading:
         self._t = now
@@ -917,6 +994,7 @@ __all__ = [
     "AnalogOutputDuty",
     "AoTask",
     "DaqBackend",
+    "DaqDeviceInfo",
     "DaqFault",
     "DigitalTimeProportioned",
     "DoTask",

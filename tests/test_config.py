@@ -132,7 +132,7 @@ CASES: list[tuple[str, Callable[[str], str], tuple[str, ...], tuple[str, ...]]] 
             "num = [1.0]\nden = [1.0, 1.0, 0.0]",
             "a = [[0.0, 1.0]]\nb = [[0.0], [1.0]]\nc = [[1.0, 0.0]]",
         ),
-        ("model", "a must be"),
+        ("model.a", "must be a square"),
         ALL,
     ),
     (
@@ -144,7 +144,7 @@ CASES: list[tuple[str, Callable[[str], str], tuple[str, ...], tuple[str, ...]]] 
     (
         "negative sample_time",
         sub("sample_time = 0.2", "sample_time = -0.2"),
-        ("sample_time", "greater than 0"),
+        ("sample_time", "greater than or equal to"),
         ALL,
     ),
     ("zero sample_time", sub("sample_time = 0.2", "sample_time = 0"), ("sample_time",), ALL),
@@ -170,7 +170,7 @@ CASES: list[tuple[str, Callable[[str], str], tuple[str, ...], tuple[str, ...]]] 
     (
         "zero denominator",
         sub("den = [1.0, 1.0, 0.0]", "den = [0.0, 0.0]"),
-        ("model", "denominator"),
+        ("model.den", "all zeros"),
         ALL,
     ),
     ("infinite coefficient", sub("num = [1.0]", "num = [inf]"), ("model", "finite"), ALL),
@@ -315,7 +315,7 @@ CASES: list[tuple[str, Callable[[str], str], tuple[str, ...], tuple[str, ...]]] 
         "setpoint of two outputs",
         sub("[[0.0, 1.0]]", "[[0.0, [1.0, 2.0]]]"),
         ("scenario.setpoint[0]", "needs 1"),
-        SCENARIO_USERS,
+        ALL,  # validated at load: a file with a bad scenario is a bad file
     ),
     ("no scenario", lambda t: t.split("[scenario]")[0], ("scenario",), ("simulate",)),
 ]
@@ -378,8 +378,13 @@ def test_good_config_passes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
 
 
 UNREADABLE: list[tuple[str, Callable[[Path], Path], tuple[str, ...]]] = [
-    ("missing file", lambda d: d / "nope.toml", ("cannot read",)),
-    ("directory", lambda d: (d / "adir.toml").mkdir() or d / "adir.toml", ("cannot read",)),
+    ("missing file", lambda d: d / "nope.toml", ("no such file",)),
+    ("directory", lambda d: (d / "adir.toml").mkdir() or d / "adir.toml", ("is a directory",)),
+    (
+        "fifo",
+        lambda d: os.mkfifo(d / "fifo.toml") or d / "fifo.toml",  # a read would block
+        ("not a regular file",),
+    ),
     (
         "not utf-8",
         lambda d: (
@@ -428,7 +433,8 @@ def test_csv_in_missing_directory_exit_2(
     csv = tmp_path / "no" / "such" / "out.csv"
     assert cli.main(["simulate", str(cfg), "--json", "--csv", str(csv)]) == 2
     cap = capsys.readouterr()
-    _assert_one_error_line(cap.err, cap.out, csv, ("--csv",))
+    # chamber.outputs names the flag and the missing directory (tests/test_dashboard.py).
+    _assert_one_error_line(cap.err, cap.out, csv.parent, ("--csv", "does not exist"))
     assert not (tmp_path / "no").exists()
 
 
@@ -476,4 +482,4 @@ def test_console_script_check_config_missing_file(tmp_path: Path) -> None:
     cfg = tmp_path / "missing.toml"
     p = _run("check-config", str(cfg))
     assert p.returncode == 2
-    _assert_one_error_line(p.stderr, p.stdout, cfg, ("cannot read",))
+    _assert_one_error_line(p.stderr, p.stdout, cfg, ("no such file",))

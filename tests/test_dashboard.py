@@ -696,8 +696,7 @@ def test_chamber_dashboard_refuses_a_missing_directory(tmp_path: Path) -> None:
     )
     assert res.returncode == 2
     assert res.stderr.strip().splitlines() == [
-        f"chamber: {tmp_path / 'no' / 'x.rrd'}: --save: directory "
-        f"{str(tmp_path / 'no')!r} does not exist"
+        f"chamber: --save: directory {str(tmp_path / 'no')!r} does not exist"
     ]
     assert not (tmp_path / "no").exists()
 
@@ -732,9 +731,11 @@ def test_replay_of_a_file_that_is_no_mcap_log_writes_nothing(
 def test_a_viewer_that_cannot_start_is_reported(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    # The local viewer needs a display; one that exits at once stands in for its absence.
+    # The local viewer needs a display; one that exits at once stands in for its absence
+    # (a display named in the environment, or the command would not even try).
     monkeypatch.setenv("RERUN_CLI_PATH", "/bin/false")
-    argv = ["dashboard", "--chamber", "X", "--grpc-port", str(_free_port()), "--duration", "0"]
+    monkeypatch.setenv("DISPLAY", ":99")
+    argv = ["dashboard", "--chamber", "X", "--grpc-port", str(_free_port()), "--duration", "1"]
     assert cli.main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("chamber: the rerun viewer exited with status 1")

@@ -23,10 +23,21 @@ def test_there_are_examples_for_every_driver_kind() -> None:
 
 
 @pytest.mark.parametrize("path", CONFIGS, ids=[p.name for p in CONFIGS])
-def test_check_config_accepts_every_example(path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert cli.main(["check-config", str(path)]) == 0
+def test_check_config_accepts_every_example(
+    path: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # The examples name the install layout's directories (/var/lib/chamber, created by
+    # the unit's StateDirectory=): here they are moved into a directory that exists.
+    text = path.read_text(encoding="utf-8")
+    text = text.replace('"/var/lib/chamber/', f'"{tmp_path}/').replace(
+        '"/var/log/chamber"', f'"{tmp_path}/logs"'
+    )
+    copy = tmp_path / path.name
+    copy.write_text(text, encoding="utf-8")
+    assert cli.main(["check-config", str(copy)]) == 0
     out = capsys.readouterr()
-    assert out.out.startswith(f"{path}: ok") and out.err == ""
+    assert out.out.startswith(f"{copy}: ok") and out.err == ""
+    assert not (tmp_path / "logs").exists()  # checked, not created
 
 
 EMULATED = [p for p in CONFIGS if load(p).driver.type == "emulated"]

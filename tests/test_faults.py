@@ -50,7 +50,7 @@ from chamber.state import PowerFailPolicy, StateStore, StateWriter, decide_start
 from drivers.base import Reading
 from drivers.calibration import Lm35
 from drivers.emulated import EmulatedDriver
-from drivers.faults import DriverFault, HandshakeError
+from drivers.faults import HandshakeError
 from drivers.serial_emulators import EmulatedChamberBoard, EmulatedTclab
 from drivers.serial_framed import FramedBoardDriver
 from drivers.serial_link import LinkState
@@ -1436,8 +1436,8 @@ def test_a_failed_start_does_not_mark_an_unclean_stop_as_clean(
         raise HandshakeError("Dev1: no such device", device="Dev1")
 
     monkeypatch.setattr(EmulatedDriver, "open", absent)
-    with pytest.raises(DriverFault):
-        _run_in_process(cfg, 0.4)
+    rc, _, err = _run_in_process(cfg, 0.4)
+    assert rc == 1 and err == f"chamber: {cfg}: driver: Dev1: no such device\n"
     after = StateStore(tmp_path / "state.json").load()
     assert after is not None
     assert after["clean_exit"] is False and after["mode"] == "run"

@@ -17,7 +17,7 @@ from numpy.polynomial import polynomial as P
 
 from chamber import app, simulate
 from chamber.config import parse
-from controllers import sdtc
+from controllers import poly, sdtc
 from controllers.base import Controller
 from sim_plant import lti
 from sim_plant.plant import DelayedLinearPlant
@@ -813,3 +813,82 @@ def test_the_reported_prediction_is_the_output_d_samples_ahead(
         plant.advance(u)
     k = d.delay_steps
     np.testing.assert_allclose(preds[:-k], ys[k:], atol=1e-12)
+
+
+# ------------------------------------------- S by root-by-root division, linear in d
+
+
+def _s_by_least_squares(d: sdtc.SdtcDesign) -> np.ndarray:
+    """S as the design made it before: R from a least-squares solve on the convolution
+    matrix of Dc (O(d^2) memory, O(d^3) time), the rest of Fig. 23 the same."""
+    q = poly.add(poly.mul(d.f2, d.v_den), -poly.shift(d.v_num, d.delay_steps))
+    r = poly.divide_exact(q, poly.from_roots(list(d.cancelled_poles)))
+    s_den = poly.mul(poly.from_roots(list(d.kept_poles)), d.v_den)
+    s_num = poly.add(poly.mul(d.f1, s_den), poly.mul(d.num, r))
+    s_num[0] = 0.0
+    return poly.trim(s_num)
+
+
+S_CASES = {
+    # (3.44): the chamber, d = 10, and the same tuning at d = 50 and 500.
+    "chamber (3.44)": ([0.6], [1.0, 0.0], 2.0, [0.9], [0.9, 0.95], ()),
+    "chamber d = 50": ([0.6], [1.0, 0.0], 10.0, [0.9], [0.9, 0.95], ()),
+    "chamber d = 500": ([0.6], [1.0, 0.0], 100.0, [0.9], [0.9, 0.95], ()),
+    # (3.37), (3.38): example 3, d = 20, and at d = 50 and 500.
+    "example 3 (3.37)": ([1.0], [1.0, 1.0, 0.0], 4.0, [0.9, 0.5, 0.3], [0.87, 0.965], ()),
+    "example 3 (3.38)": ([1.0], [1.0, 1.0, 0.0], 4.0, [0.9, 0.5, 0.3], [0.91] * 3, ()),
+    "example 3 d = 50": ([1.0], [1.0, 1.0, 0.0], 10.0, [0.9, 0.5, 0.3], [0.87, 0.965], ()),
+    "example 3 d = 500": ([1.0], [1.0, 1.0, 0.0], 100.0, [0.9, 0.5, 0.3], [0.91] * 3, ()),
+    # An unstable pole (e^0.1, divided from the top down) and a kept stable one.
+    "unstable d = 100": ([1.0], [1.0, -0.5], 20.0, [0.8], [0.8, 0.8], ()),
+    "double integrator d = 500": ([1.0], [1.0, 0.0, 0.0], 100.0, [0.9, 0.5, 0.3], [0.9] * 3, ()),
+    "complex pair d = 500": ([1.0], [1.0, 0.4, 1.0], 100.0, [0.8, 0.7, 0.6], [0.8] * 3, ()),
+    "kept pole d = 50": (
+        [1.0],
+        [1.0, 1.0, 0.0],
+        10.0,
+        [0.9, 0.5, 0.3],
+        [0.87, 0.965],
+        (float(np.exp(-0.2)),),
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(S_CASES))
+def test_s_by_division_equals_the_least_squares_s(case: str) -> None:
+    num, den, delay, poles, fpoles, keep = S_CASES[case]
+    g = lti.sample_tf(num, den, 0.2, delay)
+    d = sdtc.design(
+        g.num,
+        g.den,
+        g.delay,
+        closed_loop_poles=poles,
+        filter_den=sdtc.filter_denominator(fpoles),
+        keep_poles=[complex(k) for k in keep],
+    )
+    old = _s_by_least_squares(d)
+    assert d.s_num.size == old.size
+    scale = float(np.max(np.abs(old)))
+    np.testing.assert_allclose(d.s_num, old, rtol=0.0, atol=1e-9 * scale)
+
+
+def test_divide_by_roots_is_exact_and_stable_either_way() -> None:
+    rng = np.random.default_rng(2)
+    r = rng.normal(size=5000)
+    # Stable, integrating, unstable (1.2^5000 overflows a division from the bottom up)
+    # and a complex pair inside the circle.
+    roots = [0.5, 1.0, 1.2, complex(0.3, 0.4), complex(0.3, -0.4)]
+    q = poly.mul(poly.from_roots(roots), r)
+    np.testing.assert_allclose(poly.divide_by_roots(q, roots), r, rtol=0, atol=1e-10)
+    np.testing.assert_array_equal(poly.divide_by_roots(q, []), q)
+    with pytest.raises(ValueError, match="exact cancellation failed"):
+        poly.divide_by_roots(poly.add(q, np.eye(1, q.size, 7)[0]), roots)
+    with pytest.raises(ValueError, match="higher degree"):
+        poly.divide_by_roots(np.ones(2), [0.5, 0.5])
+
+
+def test_design_bytes_grows_linearly_with_the_delay() -> None:
+    # What app.build checks against limits.memory_mb: linear in d, a few MiB at 10^5.
+    a, b, c = (sdtc.design_bytes(2, d) for d in (0, 50_000, 100_000))
+    assert abs((c - b) - (b - a)) <= 16
+    assert c < 32 << 20

@@ -29,6 +29,7 @@ from drivers.faults import DriverFault, HandshakeError
 from drivers.usb6009 import (
     AnalogInput,
     AnalogOutputDuty,
+    DaqDeviceInfo,
     DigitalTimeProportioned,
     LinkState,
     NidaqmxBackend,
@@ -65,6 +66,7 @@ class FakeBackend:
         self.ao_writes: list[list[float]] = []  # attempted, whether or not they failed
         self.do_writes: list[list[bool]] = []
         self.storm: BaseException | None = None  # raised by every call while set
+        self.info = DaqDeviceInfo("23.5.0", "USB-6009", "0x01F2A3B4")  # what describe says
         self._fail: dict[str, list[BaseException]] = {}
         self._lock = threading.Lock()
 
@@ -90,6 +92,11 @@ class FakeBackend:
                 raise queue.pop(0)
 
     # the DaqBackend protocol
+    def describe(self, device: str) -> DaqDeviceInfo:
+        self.calls.append(("describe", device))
+        self._check("describe")
+        return self.info
+
     def create_ai_task(self, device: str, inputs: Sequence[AnalogInput]) -> FakeAiTask:
         self.calls.append(
             ("create_ai", device, [(i.channel, i.terminal, i.v_min, i.v_max) for i in inputs])

@@ -72,7 +72,8 @@ Errors. A write that fails (ENOSPC, EIO …) is counted (``errors``, ``last_erro
 raised to the bus, which counts it too and carries on. The file it happened in is
 abandoned without a summary — recoverable with ``chamber log recover`` — or deleted when
 it held no tick or event yet; the next item starts a new file, so logging resumes by
-itself once the disk has room again.
+itself once the disk has room again. ``fault`` names the failure until then (the
+telemetry bus reports it to chamber.health: a warning, and a line when it clears).
 """
 
 from __future__ import annotations
@@ -139,6 +140,7 @@ EVENT_LEVELS = {
     "alarm": Log.ERROR,
     "safe_failed": Log.FATAL,
     "bad_reading": Log.WARNING,
+    "faults": Log.WARNING,  # the service's runtime faults changed (chamber.health)
 }
 
 _NAN = float("nan")
@@ -517,6 +519,7 @@ class McapSink:
         self.abandoned: list[Path] = []  # files left without a summary after an error
         self.errors = 0
         self.last_error: str | None = None
+        self._fault: str | None = None  # the last failure, until bytes reach a file again
         self._file: _File | None = None
         self._t_s = 0.0  # the latest plant time seen, seconds
         self._event_seq = 0
@@ -526,6 +529,12 @@ class McapSink:
     def path(self) -> Path | None:
         """The file being written, if any."""
         return None if self._file is None else self._file.path
+
+    @property
+    def fault(self) -> str | None:
+        """The last write's failure, until a later item reaches a file again (for the
+        telemetry bus: an item that writes nothing, a status snapshot, proves nothing)."""
+        return self._fault
 
     # ---------------------------------------------------------------- Sink
 
@@ -550,13 +559,20 @@ class McapSink:
     # ---------------------------------------------------------------- internals
 
     def _guarded(self, action: Callable[[], object]) -> None:
+        before = self._file
+        size = None if before is None else before.writer.size
         try:
             action()
         except Exception as exc:
             self.errors += 1
             self.last_error = f"{type(exc).__name__}: {exc}"
+            self._fault = " ".join(str(exc).split()) or type(exc).__name__
             self._abandon()
             raise
+        after = self._file
+        if self._fault is not None and after is not None:
+            if after is not before or after.writer.size != size:
+                self._fault = None  # bytes reached a file: the disk takes them again
 
     def _write(self, item: Item) -> None:
         if item.kind == "tick" and item.tick is not None:

@@ -59,8 +59,12 @@ for one daemon worker thread, which validates the payload and calls
 ``command_handler`` (Loop.command, which takes the loop's lock) one command at a time;
 every exception there becomes an error reply. When the session cannot be opened (the port is in
 use, a router refuses the credentials), ``open`` records the reason in ``error`` and
-raises, so the bus counts it; ``write`` is then a no-op and the service runs on without
-zenoh.
+raises, so the bus counts it; ``write`` then publishes nothing, and tries to open the
+session again at most every ``reopen_after_s`` (wall time) until it opens, while the
+service runs on without zenoh. ``fault`` (read by the telemetry bus, which reports it to
+chamber.health) names the problem while it lasts: the session is not open, the status
+heartbeat failed, or replies to queries failed within the last ``CALLBACK_FAULT_S``.
+The status payload carries the service's ``faults`` list (empty when all is well).
 """
 
 from __future__ import annotations
@@ -70,6 +74,7 @@ import math
 import queue
 import re
 import threading
+import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Protocol
@@ -89,6 +94,8 @@ MODES = ("run", "manual", "monitor", "safe")
 PROGRAM_ACTIONS = ("start", "stop", "pause", "resume", "skip")
 JSON = "application/json"
 COMMAND_QUEUE = 16  # commands waiting for the loop; more are answered "busy"
+REOPEN_AFTER_S = 10.0  # wall seconds between attempts to open a session that failed
+CALLBACK_FAULT_S = 60.0  # a failed reply to a query is a fault for this long
 
 _NAME = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
 _NUMBER = re.compile(r"^[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?$")
@@ -365,6 +372,7 @@ class ZenohSink:
         config_payload: Mapping[str, Any] | None = None,
         status_period_s: float = 1.0,
         tls: Mapping[str, Any] | None = None,
+        reopen_after_s: float | None = None,
     ) -> None:
         if not (math.isfinite(status_period_s) and status_period_s > 0):
             raise ValueError("status_period_s must be a finite number > 0")
@@ -382,6 +390,10 @@ class ZenohSink:
         self.commands = 0
         self.refused = 0
         self.callback_errors = 0
+        self.reopen_after_s = REOPEN_AFTER_S if reopen_after_s is None else float(reopen_after_s)
+        self._wanted = False  # open() was called and close() was not: keep trying
+        self._reopen_at = 0.0  # monotonic
+        self._callback_error_at: float | None = None  # monotonic
         self._session: zenoh.Session | None = None
         self._pubs: dict[str, Any] = {}
         self._queryables: list[Any] = []
@@ -396,7 +408,7 @@ class ZenohSink:
         self._mode = "idle"
         self._alarm_codes: tuple[str, ...] = ()
         self._alarms: dict[str, dict[str, Any]] = {}  # code -> the alarm event's data
-        self._status_extra: dict[str, Any] = {}
+        self._status_extra: dict[str, Any] = {"faults": []}
         self._status_bytes = _dumps(self._status())
 
     @classmethod
@@ -423,6 +435,16 @@ class ZenohSink:
     def is_open(self) -> bool:
         return self._session is not None
 
+    @property
+    def fault(self) -> str | None:
+        """What is wrong now, if anything (see the module docstring)."""
+        if self.error is not None:
+            return self.error
+        at = self._callback_error_at
+        if at is not None and time.monotonic() - at < CALLBACK_FAULT_S:
+            return f"zenoh: {self.callback_errors} repl(ies) to queries failed so far"
+        return None
+
     def key(self, leaf: str) -> str:
         return f"{self.prefix}/{leaf}"
 
@@ -435,12 +457,14 @@ class ZenohSink:
         return zenoh_session.credentials(auth.user, Path(auth.password_file))
 
     def open(self) -> None:
+        self._wanted = True
         try:
             self._open()
         except Exception as exc:
             text = zenoh_session.one_line(exc)
             self.error = f"zenoh: {text}"
             self._teardown()
+            self._reopen_at = time.monotonic() + self.reopen_after_s
             raise RuntimeError(self.error) from None
         self.error = None
 
@@ -491,6 +515,7 @@ class ZenohSink:
         self._heartbeat.start()
 
     def close(self) -> None:
+        self._wanted = False
         self._stop.set()
         if self._heartbeat is not None:
             self._heartbeat.join(timeout=2.0)
@@ -523,7 +548,16 @@ class ZenohSink:
 
     def write(self, item: Item) -> None:
         if self._session is None:
-            return
+            # A status item still updates what the next session will publish first.
+            if item.kind == "status":
+                with self._lock:
+                    self._write(item)
+            if not (self._wanted and time.monotonic() >= self._reopen_at):
+                return
+            try:
+                self.open()
+            except RuntimeError:
+                return  # self.error says why; the bus reports it
         with self._lock:
             self._write(item)
 
@@ -631,7 +665,7 @@ class ZenohSink:
                 payload = self._config_bytes if leaf == "config" else self._status_bytes
                 query.reply(key, payload, encoding=JSON)
             except Exception:
-                self.callback_errors += 1
+                self._callback_failed()
             finally:
                 _drop(query)
 
@@ -681,9 +715,14 @@ class ZenohSink:
                 self.refused += 1
                 query.reply_err(body, encoding=JSON)
         except Exception:
-            self.callback_errors += 1
+            self._callback_failed()
         finally:
             _drop(query)
+
+    def _callback_failed(self) -> None:
+        # On a zenoh thread: two plain assignments, no lock, nothing that could block.
+        self.callback_errors += 1
+        self._callback_error_at = time.monotonic()
 
 
 def _direct(callback: Callable[[zenoh.Query], None]) -> Any:
