@@ -1,33 +1,123 @@
-"""Real drivers from the config's [driver], [[channels]] and [[actuators]].
+"""The one driver factory: every [driver] type, the emulated chamber included, and the
+real drivers from the config's [driver], [[channels]] and [[actuators]].
 
-The drivers take plain dataclasses; this module maps the validated config onto them and
-turns every problem into a ConfigError naming the file and the key, at load time, so a
-service never starts half-configured.
+``DRIVERS`` is the one place a ``[driver] type`` becomes a builder (and names the key a
+device error is reported under); ``chamber.service``, ``chamber.safe_off`` and
+``chamber.startup`` all go through it. The drivers take plain dataclasses; this module
+maps the validated config onto them and turns every problem into a ConfigError naming
+the file and the key, at load time, so a service never starts half-configured.
+
+Time: ``[driver] reconnect.backoff`` is in the file's ``time_unit``, like every time in
+the file but the ``..._s`` keys; it is converted to seconds here, once, for every driver
+(``reconnect_policy``), and each driver schedules its attempts on the ``now`` the loop
+passes, with ``time_unit_s`` seconds per unit.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 from chamber import app
 from chamber.config import ConfigError, LoopConfig
 from drivers import calibration, usb6009
 from drivers.base import Driver
+from drivers.emulated import EmulatedDriver
+from drivers.reconnect import ReconnectPolicy
+from sim_plant.plant import Actuators
+
+Builder = Callable[[LoopConfig, app.Built, app.ServiceParts, app.Scenario | None, str], Driver]
 
 
-def make_driver(cfg: LoopConfig, built: app.Built, parts: app.ServiceParts, source: str) -> Driver:
-    kind = cfg.driver.type
+@dataclass(frozen=True)
+class DriverType:
+    """How one ``[driver] type`` is built, and the key that names its device."""
+
+    build: Builder
+    key: str  # what a device error is reported under (chamber.startup)
+
+
+def make_driver(
+    cfg: LoopConfig,
+    built: app.Built,
+    parts: app.ServiceParts,
+    scenario: app.Scenario | None,
+    source: str,
+) -> Driver:
+    """The file's [driver]: the emulated chamber, or a real device (not opened)."""
+    kind = DRIVERS.get(cfg.driver.type)
+    if kind is None:
+        raise ConfigError(source, "driver.type", f"unknown driver {cfg.driver.type!r}")
+    return kind.build(cfg, built, parts, scenario, source)
+
+
+def device_key(cfg: LoopConfig) -> str:
+    """The config key that names the file's device."""
+    kind = DRIVERS.get(cfg.driver.type)
+    return "driver" if kind is None else kind.key
+
+
+def reconnect_policy(cfg: LoopConfig, backoff_cap: float = math.inf) -> ReconnectPolicy:
+    """``[driver] reconnect`` in seconds; the wait stops growing at ``backoff_cap`` times
+    the first one (never, by default)."""
+    rc = cfg.driver.reconnect
+    backoff_s = rc.backoff * cfg.seconds_per_unit
+    return ReconnectPolicy(rc.attempts, backoff_s, backoff_max_s=backoff_s * backoff_cap)
+
+
+def _emulated(
+    cfg: LoopConfig,
+    built: app.Built,
+    parts: app.ServiceParts,
+    scenario: app.Scenario | None,
+    source: str,
+) -> Driver:
+    return EmulatedDriver(
+        app.make_plant(built),
+        Actuators(parts.physical_min, parts.physical_max),
+        disturbance=None if scenario is None else scenario.disturbance.at,
+        noise=None if scenario is None else scenario.make_noise(),
+        u_safe=parts.u_safe,
+    )
+
+
+def _needs_io(cfg: LoopConfig, source: str) -> None:
     if not cfg.channels or not cfg.actuators:
         raise ConfigError(
-            source, "channels" if not cfg.channels else "actuators", f"a {kind} driver needs them"
+            source,
+            "channels" if not cfg.channels else "actuators",
+            f"a {cfg.driver.type} driver needs them",
         )
-    if kind == "usb6009":
-        return _usb6009(cfg, source)
-    if kind in ("tclab", "framed"):
-        from chamber import hardware_serial
 
-        return hardware_serial.make_driver(cfg, source)
-    raise ConfigError(source, "driver.type", f"unknown driver {kind!r}")
+
+def _tclab(
+    cfg: LoopConfig,
+    built: app.Built,
+    parts: app.ServiceParts,
+    scenario: app.Scenario | None,
+    source: str,
+) -> Driver:
+    from chamber import hardware_serial
+    from drivers.serial_tclab import TclabDriver
+
+    _needs_io(cfg, source)
+    return hardware_serial.make_driver(TclabDriver, cfg, source)
+
+
+def _framed(
+    cfg: LoopConfig,
+    built: app.Built,
+    parts: app.ServiceParts,
+    scenario: app.Scenario | None,
+    source: str,
+) -> Driver:
+    from chamber import hardware_serial
+    from drivers.serial_framed import FramedBoardDriver
+
+    _needs_io(cfg, source)
+    return hardware_serial.make_driver(FramedBoardDriver, cfg, source)
 
 
 def _cal(spec: Any, key: str, source: str) -> calibration.Calibration:
@@ -39,7 +129,14 @@ def _cal(spec: Any, key: str, source: str) -> calibration.Calibration:
         raise ConfigError(source, key, str(exc)) from None
 
 
-def _usb6009(cfg: LoopConfig, source: str) -> usb6009.Usb6009Driver:
+def _usb6009(
+    cfg: LoopConfig,
+    built: app.Built,
+    parts: app.ServiceParts,
+    scenario: app.Scenario | None,
+    source: str,
+) -> Driver:
+    _needs_io(cfg, source)
     inputs: list[usb6009.AnalogInput] = []
     for i, ch in enumerate(cfg.channels):
         key = f"channels[{i}]"
@@ -91,16 +188,27 @@ def _usb6009(cfg: LoopConfig, source: str) -> usb6009.Usb6009Driver:
                 raise ConfigError(source, key, "a usb6009 output needs ao or line")
         except ValueError as exc:
             raise ConfigError(source, key, str(exc)) from None
-    rc = cfg.driver.reconnect
     assert cfg.driver.device is not None  # checked by DriverSection
     try:
         return usb6009.Usb6009Driver(
             inputs,
             outputs,
             device=cfg.driver.device,
-            reconnect=usb6009.ReconnectPolicy(rc.attempts, rc.backoff * cfg.seconds_per_unit),
+            reconnect=reconnect_policy(cfg),
             samples_per_read=max(ch.samples for ch in cfg.channels),
             time_unit_s=cfg.seconds_per_unit,
         )
     except ValueError as exc:
         raise ConfigError(source, "driver", str(exc)) from None
+
+
+# The one mapping from [driver] type to its builder.
+DRIVERS: dict[str, DriverType] = {
+    "emulated": DriverType(_emulated, "driver"),
+    "usb6009": DriverType(_usb6009, "driver.device"),
+    "tclab": DriverType(_tclab, "driver.port"),
+    "framed": DriverType(_framed, "driver.port"),
+}
+
+
+__all__ = ["DRIVERS", "DriverType", "device_key", "make_driver", "reconnect_policy"]

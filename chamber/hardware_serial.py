@@ -4,37 +4,37 @@ Both devices have two outputs and two inputs. ``index`` in [[channels]] and
 [[actuators]] picks which (1-based: T1/T2 and Q1/Q2 on a TCLab; temperature/humidity and
 heater/humidifier on the board); without it the loop's channels are the device's first
 ones in order. The file's ``timeout`` bounds one exchange (seconds); reconnect backoff is
-in the file's time unit, the unit of the ``now`` the loop passes to the driver.
+in the file's time unit (chamber.hardware ``reconnect_policy``), and a serial link's wait
+stops doubling at ``drivers.serial_device.BACKOFF_CAP`` times the first.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from chamber.config import ConfigError, LoopConfig
+from chamber.hardware import reconnect_policy
 from drivers.base import Driver
 from drivers.channel_map import ChannelMap
-from drivers.serial_framed import FramedBoardDriver
-from drivers.serial_link import ReconnectPolicy
-from drivers.serial_tclab import TclabDriver
+from drivers.serial_device import BACKOFF_CAP
 
 BAUD = 115200
 
 
-def make_driver(cfg: LoopConfig, source: str) -> Driver:
+def make_driver(device_class: Callable[..., Driver], cfg: LoopConfig, source: str) -> Driver:
+    """``device_class`` (TclabDriver, FramedBoardDriver) on the file's port, behind the
+    file's channels; chamber.hardware ``DRIVERS`` says which class a type is."""
     d = cfg.driver
     assert d.port is not None  # checked by DriverSection
-    rc = d.reconnect
-    if rc.attempts < 1:
+    if d.reconnect.attempts < 1:
         raise ConfigError(source, "driver.reconnect.attempts", "a serial driver needs >= 1")
-    policy = ReconnectPolicy(rc.backoff, rc.backoff * 8.0, rc.attempts)
-    device: Driver
-    if d.type == "tclab":
-        device = TclabDriver(
-            d.port, baudrate=d.baud or BAUD, reply_timeout_s=d.timeout, reconnect=policy
-        )
-    else:
-        device = FramedBoardDriver(
-            d.port, baudrate=d.baud or BAUD, reply_timeout_s=d.timeout, reconnect=policy
-        )
+    device = device_class(
+        d.port,
+        baudrate=d.baud or BAUD,
+        reply_timeout_s=d.timeout,
+        reconnect=reconnect_policy(cfg, BACKOFF_CAP),
+        time_unit_s=cfg.seconds_per_unit,
+    )
     outputs = _indices([c.index for c in cfg.channels], 2, "channels", source)
     inputs = _indices([a.index for a in cfg.actuators], 2, "actuators", source)
     for j, a in enumerate(cfg.actuators):

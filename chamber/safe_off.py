@@ -28,7 +28,7 @@ from typing import TextIO
 
 import numpy as np
 
-from chamber import app, service
+from chamber import app, hardware
 from chamber.config import ConfigError, LoopConfig
 from drivers.base import Driver, Vec
 
@@ -48,12 +48,13 @@ class Target:
 def build_target(cfg: LoopConfig, source: str) -> Target:
     """The driver the file's loop would use, built as `chamber run` builds it.
 
-    The same steps as chamber.service.run up to its driver (the scenario's disturbance
-    and noise play no part in making outputs safe and are left out); nothing is opened.
+    The same steps as chamber.service.run up to its driver, through the same factory
+    (chamber.hardware; the scenario's disturbance and noise play no part in making
+    outputs safe and are left out); nothing is opened.
     """
     built = app.build(cfg, source)
     parts = app.build_service(cfg, built, source)
-    driver = service.make_driver(cfg, built, parts, None, source)
+    driver = hardware.make_driver(cfg, built, parts, None, source)
     at = cfg.driver.device or cfg.driver.port
     head = f"{cfg.driver.type} driver" + (f" {at}" if at else "")
     return Target(driver, f"{head} ({_values(parts.actuator_names, parts.u_safe)})")

@@ -82,9 +82,7 @@ from chamber.telemetry.bus import Bus, Item, Sink
 from chamber.telemetry.mcap_sink import McapSink
 from chamber.ticklog import TickLog
 from drivers.base import Driver
-from drivers.emulated import EmulatedDriver
 from drivers.faults import DriverFault
-from sim_plant.plant import Actuators
 
 # An hour of chamber time in a minute of real time.
 DEMO_SPEED = 60.0
@@ -163,18 +161,11 @@ def make_driver(
     scenario: app.Scenario | None,
     source: str,
 ) -> Driver:
-    """The file's [driver]: the emulated chamber, or a real device."""
-    if cfg.driver.type == "emulated":
-        return EmulatedDriver(
-            app.make_plant(built),
-            Actuators(parts.physical_min, parts.physical_max),
-            disturbance=None if scenario is None else scenario.disturbance.at,
-            noise=None if scenario is None else scenario.make_noise(),
-            u_safe=parts.u_safe,
-        )
+    """The file's [driver]: the emulated chamber, or a real device (chamber.hardware, the
+    one driver factory)."""
     from chamber import hardware
 
-    return hardware.make_driver(cfg, built, parts, source)
+    return hardware.make_driver(cfg, built, parts, scenario, source)
 
 
 def build_programs(cfg: LoopConfig, n: int, source: str) -> dict[str, Callable[[], ProgramRunner]]:

@@ -31,7 +31,7 @@ import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
 
-from chamber import zenoh_session
+from chamber import hardware, zenoh_session
 from chamber.config import ConfigError, LoopConfig
 from drivers.base import Driver, Probe
 from drivers.faults import DeviceMissing, DriverFault
@@ -41,12 +41,9 @@ if TYPE_CHECKING:
 
 
 def driver_key(cfg: LoopConfig) -> str:
-    """The config key that names the device: what a device error is reported under."""
-    if cfg.driver.type == "usb6009":
-        return "driver.device"
-    if cfg.driver.type in ("tclab", "framed"):
-        return "driver.port"
-    return "driver"
+    """The config key that names the device: what a device error is reported under
+    (the driver factory's, chamber.hardware ``DRIVERS``)."""
+    return hardware.device_key(cfg)
 
 
 def _one_line(text: str) -> str:

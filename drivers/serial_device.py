@@ -1,11 +1,20 @@
 """What the serial drivers have in common: one line transport, link supervision with
-reconnect (drivers.serial_link), the open/close life cycle and the safe-off book-keeping.
+reconnect (drivers.reconnect), error book-keeping (drivers.serial_link), the bounded
+request/reply exchange, the open/close life cycle and the safe-off book-keeping.
 
 A device driver adds its command set: ``_handshake(attempts)`` (identify the device, fail
 early with a ``HandshakeError`` naming the port), ``_outputs_off_checked()`` (drive every
 output off and confirm it), ``_reconnect()`` (what a reconnect attempt does),
 ``_identity()`` (what ``status`` says of the device), ``_describe()`` (the same in one line,
-for ``probe``), and the Driver protocol's ``read``, ``write`` and ``safe``.
+for ``probe``), and the Driver protocol's ``read``, ``write`` and ``safe``. Its requests go
+through ``_exchange``, with a ``reply`` that reads and checks one answer and raises
+``BadReply`` for one that does not do.
+
+Reconnect: the policy is in seconds (``drivers.reconnect``), the schedule in the ``now``
+the loop passes, ``time_unit_s`` seconds per unit. A reconnect attempt opens the port if
+it is closed, then repeats the handshake; a port that opens but does not yet answer (an
+Arduino restarting after the open) is left open, so the next attempt only repeats the
+handshake. A successful handshake proves the link.
 
 ``open`` on a path that cannot be a serial port at all (missing, a regular file, a device
 that is not a terminal, no permission) raises ``DeviceMissing``; every other failure to
@@ -15,12 +24,15 @@ open or identify the device is a ``HandshakeError``.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import TypeVar
 
 import numpy as np
 
 from drivers.base import DriverClosedError, Reading, Vec
 from drivers.faults import DeviceMissing, DriverFault, HandshakeError
-from drivers.serial_link import ErrorBook, LinkState, LinkSupervisor, ReconnectPolicy
+from drivers.reconnect import LinkState, LinkSupervisor, ReconnectPolicy
+from drivers.serial_link import ErrorBook
 from drivers.serial_port import (
     LineOverflow,
     LineTimeout,
@@ -28,7 +40,24 @@ from drivers.serial_port import (
     LinkLost,
     PortUnavailable,
     SerialLineTransport,
+    TransportError,
 )
+
+T = TypeVar("T")
+
+# A serial link's reconnect wait doubles after each failed attempt, up to this many times
+# the first wait (backoff 1 s: 1, 2, 4, 8, 8, ... s), so a device that is unplugged for a
+# while is still tried every few backoffs rather than ever more rarely.
+BACKOFF_CAP = 8.0
+DEFAULT_RECONNECT = ReconnectPolicy(max_attempts=5, backoff_s=1.0, backoff_max_s=BACKOFF_CAP)
+
+
+class BadReply(ValueError):
+    """A reply that arrived but will not do; ``kind`` is the error counter it belongs to."""
+
+    def __init__(self, kind: str, message: str) -> None:
+        super().__init__(message)
+        self.kind = kind
 
 
 class SerialDevice:
@@ -48,12 +77,17 @@ class SerialDevice:
         fault_after: int,
         reconnect: ReconnectPolicy | None,
         transport: LineTransport | None,
+        time_unit_s: float = 1.0,
     ) -> None:
         if bad_limit < 1:
             raise ValueError(f"{bad_limit_name} must be >= 1")
         if not (reply_timeout_s > 0 and handshake_timeout_s > 0):
             raise ValueError("timeouts must be positive")
+        policy = DEFAULT_RECONNECT if reconnect is None else reconnect
+        if not (policy.max_attempts >= 1 and policy.backoff_s > 0):
+            raise ValueError("a serial link's reconnect needs max_attempts >= 1, backoff_s > 0")
         self.port = port
+        self._bad_limit = int(bad_limit)
         self.reply_timeout_s = float(reply_timeout_s)
         self.handshake_timeout_s = float(handshake_timeout_s)
         self._t: LineTransport = transport or SerialLineTransport(
@@ -61,7 +95,12 @@ class SerialDevice:
         )
         self.errors = ErrorBook(fault_after)
         self.link = LinkSupervisor(
-            port, reconnect or ReconnectPolicy(), self._reconnect, self._t.close
+            port,
+            policy,
+            self._reconnected,
+            self._t.close,
+            errors=(TransportError, OSError, DriverFault),
+            time_unit_s=time_unit_s,
         )
         self._applied = np.zeros(self.n_inputs)
         self._open = False
@@ -139,6 +178,11 @@ class SerialDevice:
                 f"{self.port}: cannot open the port: {exc}", device=self.port
             ) from exc
 
+    def _reconnected(self) -> None:
+        """One reconnect attempt: the device's own, whose handshake proves the link."""
+        self._reconnect()
+        self.link.proven()
+
     def _identify(self) -> None:
         attempts = max(1, math.ceil(self.handshake_timeout_s / self.reply_timeout_s - 1e-9))
         self._handshake(attempts)
@@ -212,9 +256,42 @@ class SerialDevice:
             self.errors.reject("garbage", f"{what}: {exc}")
         return None
 
+    def _exchange(self, request: str, what: str, reply: Callable[[], T], now: float) -> T | None:
+        """Send ``request`` until ``reply`` returns a value, at most the device's bad-reply
+        limit of times; None when the exchange failed (every rejected reply is counted
+        under ``what``). A lost port is a lost link (None); a run of ``fault_after``
+        failed exchanges makes the outputs safe and raises DriverFault."""
+        for _ in range(self._bad_limit):
+            try:
+                self._t.flush_input()
+                self._t.send_line(request)
+                value = reply()
+            except LinkLost as exc:
+                self.errors.reject("link", str(exc))
+                self.link.lost(now, str(exc))
+                return None
+            except LineTimeout as exc:
+                self.errors.reject("partial" if exc.partial else "timeout", f"{what}: {exc}")
+                continue
+            except LineOverflow as exc:
+                self.errors.reject("garbage", f"{what}: {exc}")
+                continue
+            except BadReply as exc:
+                self.errors.reject(exc.kind, str(exc))
+                continue
+            self.errors.exchange_ok()
+            return value
+        if self.errors.exchange_failed():
+            self.safe()  # while the port is still open
+            raise self.link.fail(
+                f"{self.port}: {self.errors.consecutive_failures} failed exchanges in a row; "
+                f"last: {self.errors.last_error}"
+            )
+        return None
+
     def _record_safe_failure(self, why: str) -> None:
         self.safe_failures += 1
         self.last_safe_error = why
 
 
-__all__ = ["SerialDevice"]
+__all__ = ["BACKOFF_CAP", "DEFAULT_RECONNECT", "BadReply", "SerialDevice"]

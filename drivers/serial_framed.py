@@ -99,8 +99,8 @@ import numpy as np
 
 from drivers.base import Reading, Vec
 from drivers.faults import HandshakeError
-from drivers.serial_device import SerialDevice
-from drivers.serial_link import LinkState, ReconnectPolicy
+from drivers.reconnect import LinkState, ReconnectPolicy
+from drivers.serial_device import BadReply, SerialDevice
 from drivers.serial_port import (
     LineOverflow,
     LineTimeout,
@@ -130,12 +130,8 @@ _UINT = re.compile(r"\d{1,5}")
 # ------------------------------------------------------------------------------ codec
 
 
-class FrameError(ValueError):
+class FrameError(BadReply):
     """A line that is not a valid frame; ``kind`` is the error counter it belongs to."""
-
-    def __init__(self, kind: str, message: str) -> None:
-        super().__init__(message)
-        self.kind = kind
 
 
 @dataclass(frozen=True)
@@ -282,6 +278,7 @@ class FramedBoardDriver(SerialDevice):
         fault_after: int = 3,
         reconnect: ReconnectPolicy | None = None,
         transport: LineTransport | None = None,
+        time_unit_s: float = 1.0,
     ) -> None:
         super().__init__(
             port,
@@ -293,6 +290,7 @@ class FramedBoardDriver(SerialDevice):
             fault_after=fault_after,
             reconnect=reconnect,
             transport=transport,
+            time_unit_s=time_unit_s,
         )
         self.bad_frame_limit = int(bad_frame_limit)
         self.board: BoardId | None = None
@@ -304,7 +302,7 @@ class FramedBoardDriver(SerialDevice):
         self._require_open("read")
         if not self._link_available(now):
             return self._no_reading(now)
-        sample = self._exchange(format_frame("RD"), "RD", self._accept_rd, now)
+        sample = self._request(format_frame("RD"), "RD", self._accept_rd, now)
         if sample is None:
             return self._no_reading(now)
         return Reading(now, np.array([sample.temp_c, sample.rh_pct]), True)
@@ -316,7 +314,7 @@ class FramedBoardDriver(SerialDevice):
             self._applied[:] = 0.0
             return self._applied.copy()
         request = format_frame("SD", format_duty(duty[0]), format_duty(duty[1]))
-        echo = self._exchange(request, "SD", decode_duties, now)
+        echo = self._request(request, "SD", decode_duties, now)
         if self.link.state is not LinkState.UP:
             self._applied[:] = 0.0
         elif echo is not None:
@@ -450,37 +448,11 @@ class FramedBoardDriver(SerialDevice):
         self._applied[:] = 0.0
         self.last_seq = None
 
-    def _exchange(
+    def _request(
         self, request: str, expect: str, decode: Callable[[Frame], T], now: float
     ) -> T | None:
         """Send ``request`` until a valid ``expect`` reply (bounded); None on failure."""
-        for _ in range(self.bad_frame_limit):
-            try:
-                self._t.flush_input()
-                self._t.send_line(request)
-                value = self._receive(expect, decode)
-            except LinkLost as exc:
-                self.errors.reject("link", str(exc))
-                self.link.lost(now, str(exc))
-                return None
-            except LineTimeout as exc:
-                self.errors.reject("partial" if exc.partial else "timeout", f"{expect}: {exc}")
-                continue
-            except LineOverflow as exc:
-                self.errors.reject("garbage", f"{expect}: {exc}")
-                continue
-            except FrameError as exc:
-                self.errors.reject(exc.kind, str(exc))
-                continue
-            self.errors.exchange_ok()
-            return value
-        if self.errors.exchange_failed():
-            self.safe()  # while the port is still open
-            raise self.link.fail(
-                f"{self.port}: {self.errors.consecutive_failures} failed exchanges in a row; "
-                f"last: {self.errors.last_error}"
-            )
-        return None
+        return self._exchange(request, expect, lambda: self._receive(expect, decode), now)
 
 
 __all__ = [

@@ -44,7 +44,8 @@ may switch the heaters off until the loop's next ``write`` restores them.
 
 Unplug. An I/O error (``serial.SerialException``, ``OSError``) closes the port and makes
 the reading ``ok=False``; reconnect attempts follow on later calls per
-``ReconnectPolicy`` in the ``now`` the loop passes, and when they are spent the driver
+``ReconnectPolicy`` (seconds; ``time_unit_s`` seconds per unit of the ``now`` the loop
+passes), and when they are spent the driver
 raises ``DriverFault``. While the link is down ``write`` returns 0: an unplugged kit has
 no USB power and a re-opened one restarts with its heaters off.
 
@@ -63,8 +64,8 @@ import numpy as np
 
 from drivers.base import Reading, Vec
 from drivers.faults import HandshakeError
-from drivers.serial_device import SerialDevice
-from drivers.serial_link import LinkState, ReconnectPolicy
+from drivers.reconnect import LinkState, ReconnectPolicy
+from drivers.serial_device import BadReply, SerialDevice
 from drivers.serial_port import (
     LineOverflow,
     LineTimeout,
@@ -107,6 +108,7 @@ class TclabDriver(SerialDevice):
         fault_after: int = 3,
         reconnect: ReconnectPolicy | None = None,
         transport: LineTransport | None = None,
+        time_unit_s: float = 1.0,
     ) -> None:
         super().__init__(
             port,
@@ -118,6 +120,7 @@ class TclabDriver(SerialDevice):
             fault_after=fault_after,
             reconnect=reconnect,
             transport=transport,
+            time_unit_s=time_unit_s,
         )
         self.bad_reply_limit = int(bad_reply_limit)
         self.firmware: str | None = None
@@ -130,7 +133,7 @@ class TclabDriver(SerialDevice):
             return self._no_reading(now)
         y = np.empty(2)
         for i, cmd in enumerate(("T1", "T2")):
-            value = self._exchange(cmd, _parse_temperature, now)
+            value = self._query(cmd, _parse_temperature, now)
             if value is None:
                 return self._no_reading(now)
             y[i] = value
@@ -144,7 +147,7 @@ class TclabDriver(SerialDevice):
             return self._applied.copy()
         garbled = self.errors.counts["garbage"]
         for i, cmd in enumerate(("Q1", "Q2")):
-            echo = self._exchange(f"{cmd} {pct[i]:.2f}", _parse_heater_pct, now)
+            echo = self._query(f"{cmd} {pct[i]:.2f}", _parse_heater_pct, now)
             if self.link.state is not LinkState.UP:
                 self._applied[:] = 0.0
                 return self._applied.copy()
@@ -252,45 +255,24 @@ class TclabDriver(SerialDevice):
         held = np.zeros(2)
         for i, cmd in enumerate(("R1", "R2")):
             garbled = self.errors.counts["garbage"]
-            value = self._exchange(cmd, _parse_heater_pct, now)
+            value = self._query(cmd, _parse_heater_pct, now)
             if value is None or self.errors.counts["garbage"] > garbled:
                 self._applied[:] = 0.0
                 return
             held[i] = value / 100.0
         self._applied[:] = held
 
-    def _exchange(
-        self, cmd: str, parse: Callable[[bytes], float | None], now: float
-    ) -> float | None:
+    def _query(self, cmd: str, parse: Callable[[bytes], float | None], now: float) -> float | None:
         """Send ``cmd`` until a reply parses (bounded); None when the exchange failed."""
-        for _ in range(self.bad_reply_limit):
-            try:
-                self._t.flush_input()
-                self._t.send_line(cmd)
-                raw = self._t.read_line(self.reply_timeout_s)
-            except LinkLost as exc:
-                self.errors.reject("link", str(exc))
-                self.link.lost(now, str(exc))
-                return None
-            except LineTimeout as exc:
-                self.errors.reject("partial" if exc.partial else "timeout", f"{cmd}: {exc}")
-                continue
-            except LineOverflow as exc:
-                self.errors.reject("garbage", f"{cmd}: {exc}")
-                continue
+
+        def reply() -> float:
+            raw = self._t.read_line(self.reply_timeout_s)
             value = parse(raw)
             if value is None:
-                self.errors.reject("garbage", f"{cmd} answered {raw!r}")
-                continue
-            self.errors.exchange_ok()
+                raise BadReply("garbage", f"{cmd} answered {raw!r}")
             return value
-        if self.errors.exchange_failed():
-            self.safe()  # while the port is still open
-            raise self.link.fail(
-                f"{self.port}: {self.errors.consecutive_failures} failed exchanges in a row; "
-                f"last: {self.errors.last_error}"
-            )
-        return None
+
+        return self._exchange(cmd, cmd, reply, now)
 
 
 def _parse_temperature(raw: bytes) -> float | None:

@@ -21,7 +21,8 @@ Hardware facts the driver relies on (NI USB-6008/6009 User Guide and Specificati
   off at power-up should be wired active-low (``active_low=True``).
 
 Time. The loop tells the driver the time (``now``, in its own unit; ``time_unit_s``
-seconds per unit) and the reconnect schedule runs on that time alone, so a test or a
+seconds per unit) and the reconnect schedule (drivers.reconnect, its policy in seconds)
+runs on that time alone, so a test or a
 fast-forward run sees the same retries as a real one. The one exception is the switching
 thread of the time-proportioned outputs: it must act between ticks, so it reads a
 monotonic clock (injected, ``time.monotonic`` by default) and uses it for nothing else.
@@ -31,7 +32,7 @@ DaqNotFoundError, which is not a DaqError) is a lost link: the driver records it
 the switching thread, commands every actuator off (best effort), closes its tasks and
 returns ``Reading(ok=False)`` / an all-off ``applied``. It retries on a later call once
 the backoff has passed on the ``now`` it is given — it never sleeps — and after
-``ReconnectPolicy.max_attempts`` failed reconnects raises ``drivers.faults.DriverFault``
+``ReconnectPolicy.max_attempts`` reconnects raises ``drivers.faults.DriverFault``
 (``HandshakeError`` when ``open`` finds no device), so the loop goes SAFE. ``open`` raises
 the ``DeviceMissing`` kind of HandshakeError when what it needs is not there at all: no
 NI-DAQmx installed (``DaqNotFoundError``), no device of that name (-200220) or one that
@@ -46,7 +47,6 @@ imports nidaqmx only when it creates a task or describes a device.
 
 from __future__ import annotations
 
-import enum
 import math
 import re
 import threading
@@ -61,6 +61,7 @@ import numpy as np
 from drivers.base import DriverClosedError, Reading, Vec
 from drivers.calibration import Calibration, HihHumidity
 from drivers.faults import DeviceMissing, DriverFault, HandshakeError
+from drivers.reconnect import LinkState, LinkSupervisor, ReconnectPolicy
 
 Terminal = Literal["rse", "diff"]
 DriveType = Literal["open_collector", "active"]
@@ -190,32 +191,6 @@ class DigitalTimeProportioned:
 
 
 Output = AnalogOutputDuty | DigitalTimeProportioned
-
-
-@dataclass(frozen=True)
-class ReconnectPolicy:
-    """Reconnect attempts after a lost link: attempt k + 1 is due backoff_s·factor^k after
-    failure k (failure 0 is the error that lost the link). ``max_attempts = 0`` makes the
-    first error a DriverFault.
-
-    Seconds: the driver converts them to the unit of ``now`` with its ``time_unit_s``.
-    """
-
-    max_attempts: int = 3
-    backoff_s: float = 1.0
-    backoff_factor: float = 2.0
-
-    def __post_init__(self) -> None:
-        if self.max_attempts < 0:
-            raise ValueError(f"max_attempts must be ≥ 0, got {self.max_attempts}")
-        if not (math.isfinite(self.backoff_s) and self.backoff_s >= 0.0):
-            raise ValueError(f"backoff_s must be ≥ 0, got {self.backoff_s}")
-        if not (math.isfinite(self.backoff_factor) and self.backoff_factor >= 1.0):
-            raise ValueError(f"backoff_factor must be ≥ 1, got {self.backoff_factor}")
-
-    def delay_s(self, k: int) -> float:
-        """Seconds from the k-th failure (k = 0: the lost link) to the next attempt."""
-        return self.backoff_s * self.backoff_factor**k
 
 
 # ---------------------------------------------------------------------- the seam
@@ -520,13 +495,6 @@ class TimeProportioner:
 # ---------------------------------------------------------------------- the driver
 
 
-class LinkState(enum.Enum):
-    CLOSED = "closed"
-    CONNECTED = "connected"
-    DISCONNECTED = "disconnected"  # lost; retried on a later call
-    FAULTED = "faulted"  # attempts exhausted; every call raises DriverFault
-
-
 @dataclass(frozen=True)
 class DaqFault:
     """One recorded error: the driver time it happened (NaN before any call), where."""
@@ -599,6 +567,16 @@ class Usb6009Driver:
         self.time_unit_s = time_unit_s
         self._clock = clock
         self._errors = _daq_error_types()
+        # The link is proven by a read or write that works, not by creating the tasks.
+        self.link = LinkSupervisor(
+            device,
+            self.reconnect,
+            self._reconnect,
+            self._drop_tasks,
+            errors=self._errors,
+            time_unit_s=time_unit_s,
+            spent_reason=self._spent_reason,
+        )
 
         self._ao_idx = [i for i, o in enumerate(self.outputs) if isinstance(o, AnalogOutputDuty)]
         self._do_idx = [
@@ -615,13 +593,9 @@ class Usb6009Driver:
         self._ao: AoTask | None = None
         self._do: DoTask | None = None
         self._tp: TimeProportioner | None = None
-        self._state = LinkState.CLOSED
         self._touched = False  # has the driver ever configured the device's outputs?
         self._off_confirmed = True  # the last off command reached the device
-        self._failures = 0  # reconnect attempts since the link was last good
-        self._retry_at = -math.inf
         self._t = math.nan
-        self._fault_reason = ""
         self._applied = np.zeros(len(self.outputs))
         self._faults: deque[DaqFault] = deque(maxlen=fault_log_size)
         self.safe_calls = 0
@@ -633,19 +607,17 @@ class Usb6009Driver:
 
         One attempt, no retry: a device that is absent at start is a DriverFault.
         """
-        if self._state is LinkState.CONNECTED:
+        if self.link.state is LinkState.UP:
             return
         self._drop_tasks()
-        self._failures = 0
-        self._retry_at = -math.inf
         self._touched = True
         try:
             self._connect()
         except self._errors as exc:
             self._record("open", exc)
-            self._state = LinkState.FAULTED
-            self._fault_reason = f"USB-6009 {self.device!r} could not be opened: {exc}"
+            self.link.fail(f"USB-6009 {self.device!r} could not be opened: {exc}")
             raise self._open_error(exc) from exc
+        self.link.opened()
 
     def probe(self) -> str:
         """NI-DAQmx's version and the device's product type and serial number, in one line.
@@ -680,7 +652,7 @@ class Usb6009Driver:
         except self._errors as exc:
             self._lose(now, "ai.read", exc)
             return self._bad_reading(now)
-        self._failures = 0
+        self.link.proven()
         y = self._to_units(volts)
         return Reading(now, y, bool(np.all(np.isfinite(y))))
 
@@ -710,7 +682,7 @@ class Usb6009Driver:
             self._tp.set_duty([float(applied[i]) for i in self._do_idx])
             self._tp.start()  # after a safe(), a write resumes switching
             self._off_confirmed = False
-        self._failures = 0
+        self.link.proven()
         self._applied = applied
         return applied.copy()
 
@@ -727,13 +699,13 @@ class Usb6009Driver:
     def close(self) -> None:
         self.safe()
         self._drop_tasks()
-        self._state = LinkState.CLOSED
+        self.link.closed()
 
     # ------------------------------------------------------------------ extras
 
     @property
     def state(self) -> LinkState:
-        return self._state
+        return self.link.state
 
     @property
     def faults(self) -> tuple[DaqFault, ...]:
@@ -747,7 +719,8 @@ class Usb6009Driver:
 
     @property
     def failed_attempts(self) -> int:
-        return self._failures
+        """Reconnect attempts since the link last worked."""
+        return self.link.attempts
 
     @property
     def switching(self) -> TimeProportioner | None:
@@ -758,12 +731,10 @@ class Usb6009Driver:
 
     def _link(self, now: float, what: str) -> bool:
         """True when the tasks are usable now; reconnects when a retry is due."""
-        state = self._state
+        state = self.link.state
         if state is LinkState.CLOSED:
             raise DriverClosedError(f"{what} on a USB-6009 driver that is not open")
-        if state is LinkState.FAULTED:
-            raise DriverFault(self._fault_reason, device=self.device)
-        if state is LinkState.CONNECTED:
+        if state is LinkState.UP:
             err = None if self._tp is None else self._tp.error
             if err is not None:
                 if not isinstance(err, self._errors):
@@ -772,20 +743,18 @@ class Usb6009Driver:
                 self._lose(now, "do.write", err)
                 return False
             return True
-        # DISCONNECTED
-        if now < self._retry_at:
-            return False
-        self._failures += 1
+        return self.link.available(now)
+
+    def _reconnect(self) -> None:
         try:
             self._connect()
         except self._errors as exc:
             self._record("reconnect", exc)
             self._drop_tasks()
-            if self._failures >= self.reconnect.max_attempts:
-                self._give_up(f"{self._failures} reconnect attempt(s) failed: {exc}", exc)
-            self._schedule_retry(now)
-            return False
-        return True
+            raise
+
+    def _spent_reason(self, link: LinkSupervisor, exc: BaseException) -> str:
+        return f"USB-6009 {self.device!r}: {link.attempts} reconnect attempt(s) failed: {exc}"
 
     def _connect(self) -> None:
         ai: AiTask | None = None
@@ -808,7 +777,6 @@ class Usb6009Driver:
             raise
         self._ai, self._ao, self._do = ai, ao, do
         self._off_confirmed = True
-        self._state = LinkState.CONNECTED
         if do is not None:
             outs = self._do_outs
 
@@ -824,22 +792,14 @@ class Usb6009Driver:
         """The link is lost: record, actuators off, tasks closed, a retry scheduled."""
         self._record(op, exc)
         self._command_off(f"{op}: off")
-        self._drop_tasks()
-        self._state = LinkState.DISCONNECTED
+        self.link.lost(now, f"{op}: {exc}")  # closes the tasks
         self._applied = np.zeros(len(self.outputs))
-        if self._failures >= self.reconnect.max_attempts:
+        if self.link.spent:
             self._give_up(f"{op} failed and no reconnect attempt is left: {exc}", exc)
-        self._schedule_retry(now)
 
     def _give_up(self, why: str, exc: BaseException) -> None:
         self._command_off("fault: off")
-        self._drop_tasks()
-        self._state = LinkState.FAULTED
-        self._fault_reason = f"USB-6009 {self.device!r}: {why}"
-        raise DriverFault(self._fault_reason, device=self.device) from exc
-
-    def _schedule_retry(self, now: float) -> None:
-        self._retry_at = now + self.reconnect.delay_s(self._failures) / self.time_unit_s
+        raise self.link.fail(f"USB-6009 {self.device!r}: {why}") from exc
 
     def _command_off(self, op: str) -> None:
         """Best effort: thread stopped, AO at 0 V, DO lines off. Errors are recorded."""
@@ -999,10 +959,8 @@ __all__ = [
     "DigitalTimeProportioned",
     "DoTask",
     "DriverFault",
-    "LinkState",
     "NidaqmxBackend",
     "Output",
-    "ReconnectPolicy",
     "TimeProportioner",
     "Usb6009Driver",
     "tp_level",

@@ -51,10 +51,9 @@ from drivers.base import Reading
 from drivers.calibration import Lm35
 from drivers.emulated import EmulatedDriver
 from drivers.faults import HandshakeError
+from drivers.reconnect import LinkState, ReconnectPolicy
 from drivers.serial_emulators import EmulatedChamberBoard, EmulatedTclab
 from drivers.serial_framed import FramedBoardDriver
-from drivers.serial_link import LinkState
-from drivers.serial_link import ReconnectPolicy as SerialReconnect
 from drivers.serial_tclab import TclabDriver
 from drivers.usb6009 import (
     AnalogInput,
@@ -62,8 +61,6 @@ from drivers.usb6009 import (
     DigitalTimeProportioned,
     Usb6009Driver,
 )
-from drivers.usb6009 import LinkState as DaqLink
-from drivers.usb6009 import ReconnectPolicy as DaqReconnect
 from sim_plant import lti
 from sim_plant.plant import Actuators, DelayedLinearPlant, MeasurementNoise
 
@@ -551,7 +548,7 @@ def _daq_rig(daq: FakeDaq) -> DaqRig:
             DigitalTimeProportioned("humidifier", "port0/line0", period_s=12.0),
         ],
         device="Dev1",
-        reconnect=DaqReconnect(max_attempts=3, backoff_s=1.0, backoff_factor=2.0),
+        reconnect=ReconnectPolicy(max_attempts=3, backoff_s=1.0, backoff_factor=2.0),
         backend=daq,
         time_unit_s=60.0,
         clock=lambda: 0.0,  # the switching thread's clock: frozen, so levels never change
@@ -645,7 +642,7 @@ def test_a_daq_error_storm_faults_after_bounded_reconnects_then_sits_safe() -> N
     # without reconnecting (the fault stays latched), and it stays off.
     assert device[back_at:] == [OFF] * (len(device) - back_at)
     assert (daq.ao_v, daq.do_level) == OFF
-    assert drv.state is DaqLink.CLOSED  # the run's end closed it
+    assert drv.state is LinkState.CLOSED  # the run's end closed it
 
 
 def test_a_storm_of_read_errors_turns_the_outputs_off_at_the_first_one() -> None:
@@ -672,7 +669,7 @@ def test_a_storm_of_read_errors_turns_the_outputs_off_at_the_first_one() -> None
     assert "no reconnect attempt is left" in summary.alarms[1].message
     assert daq.calls["create_ai"] == 1 + 3  # three reconnects, each connected, then none
     assert (daq.ao_v, daq.do_level) == OFF
-    assert rig.driver.state is DaqLink.CLOSED
+    assert rig.driver.state is LinkState.CLOSED
 
 
 # --------------------------------------------------------------------------- 3. actuator
@@ -812,7 +809,7 @@ def test_framed_board_unplugged_mid_run(board: EmulatedChamberBoard, vclock: Vir
         board.port,
         reply_timeout_s=0.5,
         handshake_timeout_s=1.0,
-        reconnect=SerialReconnect(backoff_s=1.0, backoff_max_s=2.0, max_attempts=2),
+        reconnect=ReconnectPolicy(backoff_s=1.0, backoff_max_s=2.0, max_attempts=2),
     )
     callbacks: list[Callable[[Tick], None]] = []
     loop, ticks, seen = _serial_loop(drv, vclock, lambda: board.duties, callbacks)
@@ -882,7 +879,7 @@ def test_tclab_unplugged_mid_run(kit: EmulatedTclab, vclock: VirtualClock) -> No
         kit.port,
         reply_timeout_s=0.5,
         handshake_timeout_s=1.0,
-        reconnect=SerialReconnect(backoff_s=1.0, backoff_max_s=2.0, max_attempts=2),
+        reconnect=ReconnectPolicy(backoff_s=1.0, backoff_max_s=2.0, max_attempts=2),
     )
     callbacks: list[Callable[[Tick], None]] = []
     loop, ticks, seen = _serial_loop(drv, vclock, lambda: kit.heater_pct, callbacks)

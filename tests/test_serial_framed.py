@@ -12,6 +12,7 @@ import pytest
 import serial
 
 from drivers.faults import DriverFault, HandshakeError
+from drivers.reconnect import LinkState, ReconnectPolicy
 from drivers.serial_emulators import EmulatedChamberBoard, EmulatedTclab, ManualClock
 from drivers.serial_framed import (
     MAX_FRAME,
@@ -23,7 +24,6 @@ from drivers.serial_framed import (
     frame_bytes,
     parse_frame,
 )
-from drivers.serial_link import LinkState, ReconnectPolicy
 from drivers.serial_port import ScriptedPort, scripted_transport
 
 ID_REPLY = frame_bytes("ID", "CHB-1", "2.1.0", "1", "5")

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from drivers.faults import DriverFault, HandshakeError
+from drivers.reconnect import LinkState, ReconnectPolicy
 from drivers.serial_emulators import EmulatedChamberBoard, EmulatedTclab, ManualClock
-from drivers.serial_link import LinkState, ReconnectPolicy
 from drivers.serial_port import ScriptedPort, scripted_transport
 from drivers.serial_tclab import TclabDriver, parse_number
 

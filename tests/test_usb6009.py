@@ -26,15 +26,14 @@ from nidaqmx.errors import DaqError, DaqNotFoundError, DaqReadError, DaqWriteErr
 from drivers.base import Driver, DriverClosedError
 from drivers.calibration import HihHumidity, Lm35
 from drivers.faults import DriverFault, HandshakeError
+from drivers.reconnect import LinkState, ReconnectPolicy
 from drivers.usb6009 import (
     AnalogInput,
     AnalogOutputDuty,
     DaqDeviceInfo,
     DigitalTimeProportioned,
-    LinkState,
     NidaqmxBackend,
     Output,
-    ReconnectPolicy,
     TimeProportioner,
     Usb6009Driver,
     tp_level,
@@ -585,7 +584,7 @@ def test_error_storm_ends_in_driver_fault_with_actuators_off(
     # The loss: a bad reading, actuators commanded off, tasks closed, a retry scheduled.
     r = drv.read(1.0)
     assert not r.ok and r.t == 1.0 and np.all(np.isnan(r.y))
-    assert drv.state is LinkState.DISCONNECTED
+    assert drv.state is LinkState.DOWN
     assert be.ao_writes[-1] == [0.0] and be.do_writes[-1] == [False]
     assert be.open_tasks() == 0
     assert drv.faults[0].op == "ai.read"
@@ -605,7 +604,7 @@ def test_error_storm_ends_in_driver_fault_with_actuators_off(
     assert "3 reconnect attempt" in str(fault.value) and "'Dev1'" in str(fault.value)
     assert isinstance(fault.value.__cause__, nidaqmx.errors.Error)
     assert fault.value.device == "Dev1"
-    assert drv.state is LinkState.FAULTED
+    assert drv.state is LinkState.FAILED
 
     # Faulted for good: every call raises, nothing touches the device.
     with pytest.raises(DriverFault):
@@ -645,7 +644,7 @@ def test_write_error_is_handled_like_a_read_error(be: FakeBackend) -> None:
     drv.open()
     be.fail_next("ao.write", DaqWriteError("nope", TRANSFER_ABORTED, samps_per_chan_written=0))
     assert list(drv.write(np.array([0.5, 0.5]), 0.0)) == [0.0, 0.0]
-    assert drv.state is LinkState.DISCONNECTED
+    assert drv.state is LinkState.DOWN
     assert_off(be)  # the off command after the failed write got through
     drv.close()
 
@@ -657,7 +656,7 @@ def test_a_failed_switch_write_is_a_lost_link(be: FakeBackend) -> None:
     drv.switching.stop()
     drv.switching.error = DaqWriteError("nope", TRANSFER_ABORTED, samps_per_chan_written=0)
     assert not drv.read(0.0).ok
-    assert drv.state is LinkState.DISCONNECTED
+    assert drv.state is LinkState.DOWN
     assert drv.faults[0].op == "do.write"
     drv.close()
 
@@ -675,7 +674,7 @@ def test_reconnect_that_succeeds_resumes(be: FakeBackend) -> None:
     assert not drv.read(3.1).ok  # 1.2 + 2 s not reached yet
     r = drv.read(3.2)  # second attempt succeeds, and the read with it
     assert r.ok and r.y[0] == pytest.approx(25.0)
-    assert drv.state is LinkState.CONNECTED and drv.failed_attempts == 0
+    assert drv.state is LinkState.UP and drv.failed_attempts == 0
     assert_off(be)  # reconnecting drove the outputs off before anything else
     assert list(drv.write(np.array([0.6, 0.0]), 3.2)) == [0.6, 0.0]
     assert be.ao_v["ao0"] == pytest.approx(3.0)

@@ -17,11 +17,11 @@ import numpy as np
 import pytest
 
 from drivers.calibration import Linear, Lm35
+from drivers.reconnect import LinkState
 from drivers.usb6009 import (
     AnalogInput,
     AnalogOutputDuty,
     DigitalTimeProportioned,
-    LinkState,
     NidaqmxBackend,
     Usb6009Driver,
 )
@@ -87,7 +87,7 @@ def test_outputs_open_safe_and_close(device: str) -> None:
         assert list(drv.write(np.array([2.0, np.nan]), 0.1)) == [1.0, 0.0]
         drv.safe()
         drv.safe()
-        assert drv.state is LinkState.CONNECTED
+        assert drv.state is LinkState.UP
     finally:
         drv.close()
     assert drv.faults == ()
