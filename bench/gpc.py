@@ -3,12 +3,13 @@
 The controller is thesis §6.5.2's GPC-MR (N = 20, Nu = 10, R1 = 0.5, R2 = 0.1, u2_ref = 0)
 on the temperature-only chamber (6.27), sampled exactly from (5.38) at Ts = 0.2 min, in its
 constrained form (§6.4.5): both duties in 0..1, at most 0.05 of change a sample, the
-temperature at most 5.1 °C above the rest value. The loop runs CONTRACT.md §3's step
+temperature at most 5.1 °C above the rest value. The loop runs docs/contract.md §3's step
 against the nominal plant on a set-point programme (0 → 5 → 1 → 4 → 2 °C) with a heat
 loss (-0.2 of heater duty) switched on and off, so that amplitude, rate and output limits
 all bind at times. Per tick, with perf_counter_ns (less the timer's own cost):
 
-1. ``GpcMrQp.step``: observer, prediction, bounds, the DAQP solve, the checks;
+1. ``ConstrainedPredictive.step`` (GPC-MR): observer, prediction, bounds, the DAQP
+   solve, the checks;
 2. the bare solve of the very same QP (h and bounds recorded from the run), by
    a. DAQP's workspace (``daqp.Model``: update h and bounds, solve; warm-started from the
       previous tick's working set, as the controller does);
@@ -40,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from controllers import gpc_dtc, gpc_mr
+from controllers.predictive import ConstrainedPredictive
 from controllers.qp import Limits, QpStatus
 from sim_plant import lti
 from sim_plant.plant import DelayedLinearPlant
@@ -105,7 +107,7 @@ def _mr_load(k: int) -> np.ndarray:
 
 
 def _closed_loop(
-    ctrl: gpc_mr.GpcMrQp | gpc_dtc.GpcDtcQp,
+    ctrl: ConstrainedPredictive,
     model: lti.DiscreteModel,
     noise: float,
     bare: bool,
@@ -319,7 +321,7 @@ def bench_gpc_dtc(overhead: int) -> None:
         f"{'met' if med <= DTC_TARGET_MEDIAN_US else 'NOT met'}"
     )
     limits = Limits.of(2, n=2, u_min=0.0, u_max=1.0, du_max=[0.1, 0.05], y_max=[7.1, 4.6])
-    ctrl = gpc_dtc.GpcDtcQp(d, TS, limits)
+    ctrl = ConstrainedPredictive(gpc_dtc.qp_form(d), TS, limits)
     kw = dict(setpoint=_dtc_setpoint, load=_dtc_load)
     _closed_loop(ctrl, model, 0.0, bare=False, **kw)
     run = _closed_loop(ctrl, model, 0.0, bare=True, **kw)
@@ -327,7 +329,7 @@ def bench_gpc_dtc(overhead: int) -> None:
     med, p99 = _stats(run.step_ns, overhead)
     w_med, w_p99 = _stats(run.warm_ns, overhead)
     print(
-        f"  GpcDtcQp.step ({ctrl.qp.n_constraints} constraints)       median {med:7.2f}  "
+        f"  GPC-DTC QP step ({ctrl.qp.n_constraints} constraints)       median {med:7.2f}  "
         f"p99 {p99:7.2f}   paths {paths[0]}/{paths[1]}/{paths[2]}, "
         f"DAQP iterations mean {run.iterations.mean():.2f}"
     )
@@ -344,7 +346,7 @@ def bench_gpc() -> None:
     limits = Limits.of(2, u_min=0.0, u_max=1.0, du_max=0.05, y_max=5.1)
     design = gpc_mr.design(row, 20, 10, r1=0.5, r2=0.1, u2_ref=0.0)
     overhead = _timer_overhead()
-    ctrl = gpc_mr.GpcMrQp(design, TS, limits)
+    ctrl = ConstrainedPredictive(gpc_mr.qp_form(design), TS, limits)
     print(
         "Constrained GPC-MR on the chamber (6.27), N = 20, Nu = 10: "
         f"{design.m * design.control_horizon} variables, {ctrl.qp.n_constraints} constraints "
@@ -355,7 +357,7 @@ def bench_gpc() -> None:
     paths = np.bincount(run.status.astype(int), minlength=3)
     med, p99 = _stats(run.step_ns, overhead)
     print(
-        f"  GpcMrQp.step                          median {med:7.2f}  p99 {p99:7.2f}   "
+        f"  GPC-MR QP step                         median {med:7.2f}  p99 {p99:7.2f}   "
         f"paths optimal/softened/fallback {paths[0]}/{paths[1]}/{paths[2]}, "
         f"DAQP iterations mean {run.iterations.mean():.2f}, max {int(run.iterations.max())}"
     )
@@ -386,7 +388,9 @@ def bench_gpc() -> None:
     )
     for label, c in (("C = 1", None), ("C = (1 - 0.9 z^-1)^2", [1.0, -1.8, 0.81])):
         d = gpc_mr.design(row, 20, 10, r1=0.5, r2=0.1, u2_ref=0.0, c=c)
-        noisy = _closed_loop(gpc_mr.GpcMrQp(d, TS, limits), model, 0.01, bare=False)
+        noisy = _closed_loop(
+            ConstrainedPredictive(gpc_mr.qp_form(d), TS, limits), model, 0.01, bare=False
+        )
         n_med, n_p99 = _stats(noisy.step_ns, overhead)
         paths = np.bincount(noisy.status.astype(int), minlength=3)
         print(

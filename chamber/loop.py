@@ -1,6 +1,6 @@
 """The real-time loop: read → check → update → limit → write on absolute deadlines.
 
-Lifecycle (STYLE.md, after ros2_control): IDLE → MONITOR → RUN → SAFE, plus MANUAL.
+Lifecycle (docs/architecture.md, after ros2_control): IDLE → MONITOR → RUN → SAFE, plus MANUAL.
 
     IDLE     nothing open
     MONITOR  the driver is read every tick; the outputs are held at their safe value
@@ -28,7 +28,7 @@ Tick k, due at the clock time t0 + k·Ts_s (Ts_s = Ts in seconds at the clock's 
     u_k  = clip(u_c, u_min, u_max)              the configured operating limits
     a_k  = driver.write(u_k, t_k)               clamped to the physical range: applied
 
-which is ``chamber simulate``'s step (CONTRACT.md §3) with the plant behind a driver.
+which is ``chamber simulate``'s step (docs/contract.md §3) with the plant behind a driver.
 
 Deadlines are absolute, never the sum of sleeps. When a tick's deadline has already passed
 by more than one period (the next one is due too), it is skipped and counted as an
@@ -105,6 +105,7 @@ class Tick:
     controller: str = ""
     program: Mapping[str, Any] | None = None
     internals: Mapping[str, float] = field(default_factory=dict)
+    y_pred: Vec | None = None  # the controller's predicted output (``prediction()``), if any
 
 
 @dataclass(frozen=True)
@@ -141,21 +142,6 @@ class RateLimit(Protocol):
     def reset(self, t: float, value: Vec) -> None: ...
 
     def update(self, t: float, target: Vec) -> Vec: ...
-
-
-def requested_input(snapshot: Mapping[str, float], u: Vec) -> Vec:
-    """The controller's unsaturated request, when its snapshot reports one.
-
-    A controller that saturates internally reports the request before saturation as
-    ``u_c`` (one input) or ``u_c_1`` .. ``u_c_m``; otherwise its output is the request.
-    """
-    m = u.size
-    if m == 1 and "u_c" in snapshot:
-        return np.array([float(snapshot["u_c"])])
-    keys = [f"u_c_{i + 1}" for i in range(m)]
-    if all(key in snapshot for key in keys):
-        return np.array([float(snapshot[key]) for key in keys])
-    return np.array(u, dtype=float)
 
 
 class _LatenessStats:
@@ -425,9 +411,10 @@ class Loop:
         r = self._setpoint(t, y if valid else self._y_last)
         u_req = self.u_safe
         internals: Mapping[str, float] = {}
+        y_pred: Vec | None = None
         powered = not degraded and self.state in (State.RUN, State.MANUAL)
         if powered and self.state is State.RUN:
-            u_req, internals = self._control(t, r, y)
+            u_req, internals, y_pred = self._control(t, r, y)
         elif powered:
             u_req = self._manual_u if self._manual_u is not None else self._u_last
         if powered:
@@ -459,12 +446,13 @@ class Loop:
             controller=self.controller_name,
             program=None if self._program is None else self._program.describe(),
             internals=internals,
+            y_pred=y_pred,
         )
         self.last = tick
         if self.on_tick is not None:
             self.on_tick(tick)
 
-    def _control(self, t: float, r: Vec, y: Vec) -> tuple[Vec, Mapping[str, float]]:
+    def _control(self, t: float, r: Vec, y: Vec) -> tuple[Vec, Mapping[str, float], Vec | None]:
         try:
             u_out = np.asarray(self.controller.step(r, y, self._u_last), dtype=float).reshape(-1)
             if u_out.size != self.n_inputs:
@@ -472,10 +460,15 @@ class Loop:
             if not np.all(np.isfinite(u_out)):
                 raise LoopFault(f"returned a non-finite input {u_out}")
             snap = self.controller.snapshot()
+            # The request before the controller's own saturation, and its prediction.
+            u_req = np.asarray(self.controller.requested(), dtype=float).reshape(-1)
+            if u_req.size != self.n_inputs:
+                raise LoopFault(f"requested {u_req.size} input(s), expected {self.n_inputs}")
+            pred = self.controller.prediction()
         except Exception as exc:
             self._alarm(Alarm("controller_fault", f"{self.controller_name}: {exc}", t))
-            return self.u_safe, {}
-        return requested_input(snap, u_out), snap
+            return self.u_safe, {}, None
+        return u_req, snap, None if pred is None else np.asarray(pred, dtype=float).reshape(-1)
 
     def _write(self, u: Vec, t: float) -> Vec:
         try:
@@ -752,5 +745,4 @@ __all__ = [
     "SafetyLimits",
     "State",
     "Tick",
-    "requested_input",
 ]

@@ -206,8 +206,9 @@ def _element(num: Array, den: Array, delay: int) -> tuple[Array, Array, int, boo
     return poly.trim(n), dd, d, False
 
 
-def _lcm(dens: list[Array]) -> tuple[Array, list[complex]]:
-    """Least common multiple of monic z^-1 polynomials, and its roots.
+def common_denominator(dens: Sequence[Array]) -> tuple[Array, list[complex]]:
+    """Least common multiple of monic z^-1 polynomials, and its roots (every predictive
+    model's common denominator: A_i of (5.1), A of (6.13)).
 
     Equal denominators (the usual case: elements sharing a time constant) are taken once
     exactly; a root shared by distinct ones is counted with its largest multiplicity.
@@ -241,6 +242,33 @@ def _lcm(dens: list[Array]) -> tuple[Array, list[complex]]:
     return acc, acc_roots
 
 
+def _padded(p: Array, size: int) -> Array:
+    """Coefficients 1..size of p (zeros beyond its degree)."""
+    out = np.zeros(size + 1)
+    out[: p.size] = p
+    return out[1:]
+
+
+def observable_form(a_tilde: Array, b_polys: Sequence[Array], v: int) -> tuple[Array, Array]:
+    """One output's observable canonical form with v states, (5.2) and (6.15).
+
+    A_o (v x v): first column -ã_1..ã_v, ones above the diagonal; B_o (v x len(b_polys)):
+    column j the coefficients 1..v of b_polys[j] (a delay is its leading zeros).
+    """
+    a = np.zeros((v, v))
+    a[:, 0] = -_padded(a_tilde, v)
+    a[: v - 1, 1:] += np.eye(v - 1)
+    b = np.zeros((v, len(b_polys)))
+    for j, bj in enumerate(b_polys):
+        b[:, j] = _padded(bj, v)
+    return a, b
+
+
+def observer_column(c: Array, a_tilde: Array, v: int) -> Array:
+    """D_i = c_i - ã_i, coefficients 1..v (5.2), (6.15): A_o - D_i H_i is C_i's companion."""
+    return _padded(c, v) - _padded(a_tilde, v)
+
+
 def carima_model(
     num: Sequence[Sequence[Array | Sequence[float]]],
     den: Sequence[Sequence[Array | Sequence[float]]],
@@ -272,7 +300,7 @@ def carima_model(
         live = [e for e in row if not e[3]]
         if not live:
             raise ValueError(f"output {i + 1} is moved by no input (every element is zero)")
-        ai, roots_i = _lcm([e[1] for e in live])
+        ai, roots_i = common_denominator([e[1] for e in live])
         a_den.append(ai)
         poles.append(tuple(roots_i))
         a_tilde.append(poly.mul(np.array([1.0, -1.0]), ai))
@@ -296,14 +324,7 @@ def carima_model(
         vi = v[i]
         blk = slice(start, start + vi)
         blocks.append(blk)
-        at = np.zeros(vi + 1)
-        at[: a_tilde[i].size] = a_tilde[i]
-        a[blk, start] = -at[1:]
-        a[start : start + vi - 1, start + 1 : start + vi] += np.eye(vi - 1)
-        for j in range(m):
-            bj = np.zeros(vi + 1)
-            bj[: beta_num[i][j].size] = beta_num[i][j]
-            b[blk, j] = bj[1:]
+        a[blk, blk], b[blk] = observable_form(a_tilde[i], beta_num[i], vi)
         h[i, start] = 1.0
         start += vi
     return CarimaModel(
@@ -347,7 +368,7 @@ def block_sizes(
         live = [e for e in row if not e[3]]
         if not live:
             raise ValueError(f"output {i + 1} is moved by no input (every element is zero)")
-        deg_a = _lcm([e[1] for e in live])[0].size - 1
+        deg_a = common_denominator([e[1] for e in live])[0].size - 1
         deg_b = max(d + (nij.size - 1) + deg_a - (dij.size - 1) for nij, dij, d, _ in live)
         sizes.append(max(deg_a + 1, deg_b, 1))
         out_delays.append(max(d for _, _, d, _ in live))
@@ -366,11 +387,7 @@ def observer_gain(model: CarimaModel, c_polys: Sequence[Array]) -> Array:
             raise ValueError("C_i must be monic (C_i[0] == 1)")
         if c.size - 1 > vi:
             raise ValueError(f"C_{i + 1} has degree {c.size - 1}, more than the {vi} states")
-        cp = np.zeros(vi + 1)
-        cp[: c.size] = c
-        at = np.zeros(vi + 1)
-        at[: model.a_tilde[i].size] = model.a_tilde[i]
-        d[blk, i] = cp[1:] - at[1:]
+        d[blk, i] = observer_column(c, model.a_tilde[i], vi)
     return d
 
 
@@ -424,6 +441,42 @@ def prediction_matrices(
     return Predictions(f_bar=f_bar, f=f, g=g, markov=markov)
 
 
+def positional_predictions(
+    a: Array, b: Array, first: int, last: int, control_horizon: int
+) -> tuple[Array, Array]:
+    """F and G of (6.16)-(6.18) for one output y = x_1, x(k+1) = A x + B u (positional u).
+
+    Over the window i = first..last: ŷ(k+i) = F_i s_k + G_i U, F_i = H A^(i-1); the inputs
+    are held after the control horizon Nu, so G's last block column sums the remaining
+    Markov parameters H A^(l-1) B. U = [u_k; ..; u_(k+Nu-1)] (m each).
+    """
+    n, m = b.shape
+    nu = int(control_horizon)
+    ny = last - first + 1
+    # Markov parameters H A^(l-1) B, l = 1 .. N2, and F's rows H A^(i-1).
+    markov = np.zeros((last + 1, m))
+    v = b.copy()
+    w = np.zeros(n)
+    w[0] = 1.0
+    f = np.zeros((ny, n))
+    for step in range(1, last + 1):
+        markov[step] = v[0]
+        v = a @ v
+        if step >= first:
+            f[step - first] = w
+        w = w @ a
+    cum = np.cumsum(markov, axis=0)  # cum[t] = Σ_(l=1..t) markov[l]
+    g = np.zeros((ny, m * nu))
+    for r_i, i in enumerate(range(first, last + 1)):
+        for j in range(nu - 1):
+            if i - j >= 1:
+                g[r_i, j * m : (j + 1) * m] = markov[i - j]
+        t = i - nu + 1
+        if t >= 1:
+            g[r_i, (nu - 1) * m :] = cum[t]
+    return f, g
+
+
 def psi_weights(
     p: Sequence[int] | Array, output_delays: Sequence[int] | Array
 ) -> tuple[Array, int]:
@@ -474,9 +527,13 @@ __all__ = [
     "Predictions",
     "block_sizes",
     "carima_model",
+    "common_denominator",
     "diophantine",
     "diophantine_prediction",
+    "observable_form",
+    "observer_column",
     "observer_gain",
+    "positional_predictions",
     "prediction_matrices",
     "psi_weights",
     "unconstrained_gain",

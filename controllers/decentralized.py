@@ -11,20 +11,20 @@ Each loop sees the coupling P_i,j (j != pi(i)) as a load disturbance, which its 
 integral action removes in steady state. Because every loop is driven by its own
 channel's applied input, each keeps its anti-windup when any input saturates.
 
-``reset`` hands loop i the operating point (y0_i, u0_pi(i)). ``snapshot`` merges the
-loops': loop i's unsaturated request is reported as ``u_c_<pi(i)+1>`` (by input, the
-convention the loop's ``requested_input`` reads), its other internals as
-``loop<i+1>.<key>``.
+``reset`` hands loop i the operating point (y0_i, u0_pi(i)). ``requested()`` gives input
+pi(i) loop i's request, ``prediction()`` output i loop i's prediction (NaN where a loop
+has none). ``snapshot`` merges the loops': loop i's unsaturated request is reported as
+``u_c_<pi(i)+1>`` (by input), its other internals as ``loop<i+1>.<key>``.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from controllers.base import Controller
+from controllers.base import Controller, ScalarStep, scalar_step
 
 Array = np.ndarray
 
@@ -59,9 +59,7 @@ class Decentralized:
         self.pairing = tuple(int(j) for j in pair)
         self.n = n
         # The float fast path of each loop when it has one (Sdtc, Pid): no array boxing.
-        self._step1: list[Callable[[float, float, float], float] | None] = [
-            getattr(c, "step1", None) for c in loops
-        ]
+        self._step1: list[ScalarStep | None] = [scalar_step(c) for c in loops]
         # Which loop drives input j, for the snapshot's input order.
         self._loop_of_input = [self.pairing.index(j) for j in range(n)]
         self._u = [0.0] * n
@@ -93,6 +91,19 @@ class Decentralized:
                 u[j] = float(out[0])
         self._u = u
         return np.array(u)
+
+    def requested(self) -> Array:
+        """Input j's request is its loop's (``u_c``), by input."""
+        return np.array(
+            [float(self.loops[i].requested()[0]) for i in self._loop_of_input], dtype=float
+        )
+
+    def prediction(self) -> Array | None:
+        """Output i's prediction is loop i's; None when no loop predicts."""
+        preds = [c.prediction() for c in self.loops]
+        if all(p is None for p in preds):
+            return None
+        return np.array([np.nan if p is None else float(p[0]) for p in preds])
 
     def snapshot(self) -> Mapping[str, float]:
         out: dict[str, float] = {}

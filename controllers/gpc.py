@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controllers import carima, poly
+from controllers.arrays import floats
 
 Array = np.ndarray
 
@@ -58,21 +59,17 @@ class GpcDesign:
         return {
             "type": "gpc",
             "delay_steps": self.delay_steps,
-            "model": {"num": _lst(self.num), "den": _lst(self.den)},
+            "model": {"num": floats(self.num), "den": floats(self.den)},
             "horizon": self.horizon,
             "control_horizon": self.control_horizon,
             "lambda": float(self.lam),
             "n1": self.delay_steps + 1,
             "n2": self.delay_steps + self.horizon,
-            "k": _lst(self.k),
+            "k": floats(self.k),
             "kr": float(self.kr),
-            "ky": _lst(self.ky),
-            "kdu": _lst(self.kdu),
+            "ky": floats(self.ky),
+            "kdu": floats(self.kdu),
         }
-
-
-def _lst(p: Array) -> list[float]:
-    return [float(x) for x in np.asarray(p).ravel()]
 
 
 def design(
@@ -206,6 +203,12 @@ class Gpc:
         uc = u_applied + du
         self._unsat = uc
         return self.u_max if uc > self.u_max else (self.u_min if uc < self.u_min else uc)
+
+    def requested(self) -> Array:
+        return np.array((self._unsat,))
+
+    def prediction(self) -> Array | None:
+        return np.array((self._y_pred,))
 
     def snapshot(self) -> Mapping[str, float]:
         return {"u_c": self._unsat, "y_pred": self._y_pred}

@@ -30,7 +30,8 @@ applied input a, and there is no integrator on the request:
 so a saturated actuator leaves the observer consistent with the plant and nothing winds
 up. The three lines are one precomputed matrix-vector product per tick.
 
-Constrained form (§6.4.5 applied to (5.7), ``GpcDtcQp``): with amplitude, rate or output
+Constrained form (§6.4.5 applied to (5.7), ``qp_form`` run by
+``predictive.ConstrainedPredictive``): with amplitude, rate or output
 limits, the cost (5.7) is minimised under them each tick instead of using (5.11). The
 QP's variables are the positional moves U = [u_k; ..; u_(k+Nu-1)] (controllers/qp.py),
 ΔU = M U - E0 a_(k-1) (M the block difference matrix, E0 = [I 0 ..]'), so
@@ -42,24 +43,20 @@ unconstrained minimiser's first move is a_(k-1) + Δu_k of (5.11), and the QP fa
 to it, clipped, when neither the hard nor the softened problem can be solved. Output
 limits hold per output over every predicted step 1..N some move reaches.
 
-Equivalent DTC for analysis (5.24)-(5.26), nominal case:
-    Y(z) = H_r(z) K_r R(z) + [I - H_r(z) V(z)] P(z) Q(z)                             (5.24)
-    H_r(z) = H (zI - A + B K_F)^-1 B                                                  (5.25)
-    V(z)   = (K_F - K_E H)(zI - A + D H)^-1 D + K_E                                   (5.26)
-computed here on the model with the delays embedded, which holds for any delays; with a
-common delay d, H_r is the delay-free closed loop times z^-d, as (5.25) writes it.
+The equivalent DTC of (5.24)-(5.26) (H_r, V) is design-time analysis: controllers.analysis.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from controllers import carima, poly
+from controllers.arrays import floats, per_channel
 from controllers.base import channel_keys
-from controllers.qp import AffineQp, Limits
+from controllers.predictive import QpForm
 
 Array = np.ndarray
 
@@ -67,37 +64,6 @@ Array = np.ndarray
 # computed as 0.9999999999 must not become an observer pole.
 _UNIT_MARGIN = 1e-6
 _POLE_MATCH_TOL = 1e-6
-
-
-@dataclass(frozen=True)
-class TfMatrix:
-    """A matrix of z^-1 rational functions, element (i, j) = num[i][j] / den[i][j]."""
-
-    num: tuple[tuple[Array, ...], ...]
-    den: tuple[tuple[Array, ...], ...]
-
-    @property
-    def shape(self) -> tuple[int, int]:
-        return len(self.num), len(self.num[0])
-
-    def __call__(self, z: complex) -> Array:
-        """The matrix evaluated at z."""
-        p, q = self.shape
-        out = np.zeros((p, q), dtype=complex)
-        for i in range(p):
-            for j in range(q):
-                out[i, j] = poly.at(self.num[i][j], z) / poly.at(self.den[i][j], z)
-        return out
-
-    def as_dict(self) -> dict[str, list[list[list[float]]]]:
-        return {
-            "num": [[_lst(x) for x in row] for row in self.num],
-            "den": [[_lst(x) for x in row] for row in self.den],
-        }
-
-
-def _lst(p: Array) -> list[float]:
-    return [float(x) for x in np.asarray(p).ravel()]
 
 
 @dataclass(frozen=True)
@@ -122,9 +88,6 @@ class GpcDtcDesign:
     k_bar: Array  # (m, nx): K F̄, acting on x̄ = A x + D e
     pred_rows: Array  # (n, nx): ŷ_i(k + d_i | k) = pred_rows[i] · x̄ (telemetry)
     pred_from_y: Array  # (n,): 1 where d_i = 0 (then the prediction is y_i itself)
-    _analysis: dict[str, TfMatrix] = field(
-        default_factory=dict, init=False, compare=False, repr=False
-    )
 
     @property
     def n(self) -> int:
@@ -134,29 +97,6 @@ class GpcDtcDesign:
     def m(self) -> int:
         return self.model.m
 
-    def h_r(self) -> TfMatrix:
-        """H_r(z) of (5.25) (n x m), with the delays embedded: Y = H_r K_r R nominally."""
-        if "h_r" not in self._analysis:
-            self._analysis["h_r"] = _h_r(self)
-        return self._analysis["h_r"]
-
-    def v(self) -> TfMatrix:
-        """V(z) of (5.26) (m x n): the filter on the measurement; its poles are the C_i's."""
-        if "v" not in self._analysis:
-            self._analysis["v"] = _v(self)
-        return self._analysis["v"]
-
-    def closed_loop_poles(self) -> Array:
-        """Eigenvalues of A - B K_F: the nominal closed loop's poles, largest first.
-
-        Taken from the matrix, not from the roots of H_r's denominator: that polynomial
-        has clustered roots near 1, whose positions its coefficients fix poorly. The
-        delay states' poles are at z = 0 and come out scattered on a small circle (radius
-        about eps^(1/d)); the dominant poles, and so the spectral radius, are accurate.
-        """
-        ev = np.linalg.eigvals(self.model.a - self.model.b @ self.kf)
-        return ev[np.argsort(-np.abs(ev), kind="stable")]
-
     def as_dict(self) -> dict[str, object]:
         mdl = self.model
         return {
@@ -165,21 +105,17 @@ class GpcDtcDesign:
             "output_delays": mdl.output_delays().tolist(),
             "model": {
                 # y_i = Σ_j num[i][j] / den[i] · u_j (den[i] = A_i, the row's denominator)
-                "num": [[_lst(b) for b in row] for row in mdl.beta_num],
-                "den": [_lst(a) for a in mdl.a_den],
+                "num": [[floats(b) for b in row] for row in mdl.beta_num],
+                "den": [floats(a) for a in mdl.a_den],
             },
             "horizon": list(self.p),
             "prediction_horizons": list(self.n_i),
             "control_horizon": self.control_horizon,
-            "lambda": _lst(self.lam),
+            "lambda": floats(self.lam),
             "beta": list(self.beta),
             "kept_poles": [[[p.real, p.imag] for p in row] for row in self.kept_poles],
-            "c": [_lst(c) for c in self.c],
+            "c": [floats(c) for c in self.c],
             "kr": self.kr.tolist(),
-            "kf": self.kf.tolist(),
-            "ke": self.ke.tolist(),
-            "h_r": self.h_r().as_dict(),
-            "v": self.v().as_dict(),
         }
 
 
@@ -205,6 +141,48 @@ def _kept(poles: Sequence[complex], radius: float, keep: Sequence[complex] | Non
         if hit is not None:
             out.append(pool.pop(hit))
     return out
+
+
+def _check_keep_poles(
+    keep_poles: Sequence[complex], mdl_poles: Sequence[Sequence[complex]]
+) -> None:
+    """Every listed pole must be a stable pole of some row of the model."""
+    for kp in keep_poles:
+        if abs(kp) >= 1.0 - _UNIT_MARGIN:
+            raise ValueError(f"keep_poles: {kp:g} is not a stable pole")
+        if not any(
+            abs(q - kp) <= _POLE_MATCH_TOL * max(1.0, abs(kp)) for row in mdl_poles for q in row
+        ):
+            poles = (
+                ", ".join(
+                    sorted(
+                        {
+                            f"{q.real:.6g}" if q.imag == 0 else f"{q.real:.6g}{q.imag:+.6g}j"
+                            for row in mdl_poles
+                            for q in row
+                        }
+                    )
+                )
+                or "none"
+            )
+            raise ValueError(
+                f"keep_poles: {kp:g} is not a pole of the model (its poles: {poles}; "
+                f"matched within {_POLE_MATCH_TOL:g} relative)"
+            )
+
+
+def _prediction_rows(f_bar: Array, output_delays: Array) -> tuple[Array, Array]:
+    """ŷ_i(k + d_i | k) = rows[i] · x̄ + from_y[i] y_i: F̄'s row of step d_i, or y_i itself
+    (from_y 1) when d_i = 0 (telemetry)."""
+    n = len(output_delays)
+    pred_rows = np.zeros((n, f_bar.shape[1]))
+    pred_from_y = np.zeros(n)
+    for i, d in enumerate(output_delays):
+        if d >= 1:
+            pred_rows[i] = f_bar[(d - 1) * n + i]
+        else:
+            pred_from_y[i] = 1.0
+    return pred_rows, pred_from_y
 
 
 def design(
@@ -245,28 +223,7 @@ def design(
     if not keep_pole_radius >= 0.0:
         raise ValueError("keep_pole_radius must be >= 0")
     if keep_poles is not None:
-        for kp in keep_poles:
-            if abs(kp) >= 1.0 - _UNIT_MARGIN:
-                raise ValueError(f"keep_poles: {kp:g} is not a stable pole")
-            if not any(
-                abs(q - kp) <= _POLE_MATCH_TOL * max(1.0, abs(kp)) for row in mdl.poles for q in row
-            ):
-                poles = (
-                    ", ".join(
-                        sorted(
-                            {
-                                f"{q.real:.6g}" if q.imag == 0 else f"{q.real:.6g}{q.imag:+.6g}j"
-                                for row in mdl.poles
-                                for q in row
-                            }
-                        )
-                    )
-                    or "none"
-                )
-                raise ValueError(
-                    f"keep_poles: {kp:g} is not a pole of the model (its poles: {poles}; "
-                    f"matched within {_POLE_MATCH_TOL:g} relative)"
-                )
+        _check_keep_poles(keep_poles, mdl.poles)
 
     kept = [_kept(mdl.poles[i], keep_pole_radius, keep_poles) for i in range(n)]
     c = [
@@ -286,13 +243,7 @@ def design(
     k_bar = k @ pred.f_bar
 
     dl = mdl.output_delays()
-    pred_rows = np.zeros((n, mdl.nx))
-    pred_from_y = np.zeros(n)
-    for i in range(n):
-        if dl[i] >= 1:
-            pred_rows[i] = pred.f_bar[(dl[i] - 1) * n + i]
-        else:
-            pred_from_y[i] = 1.0
+    pred_rows, pred_from_y = _prediction_rows(pred.f_bar, dl)
     return GpcDtcDesign(
         model=mdl,
         p=tuple(p),
@@ -325,7 +276,7 @@ def design_bytes(
     output_rows: int = 0,
 ) -> int:
     """An upper estimate of the memory ``design``, the controller (``GpcDtc``, or
-    ``GpcDtcQp`` with ``qp``) and ``as_dict`` take at their peak, in bytes.
+    its constrained form with ``qp``) and ``as_dict`` take at their peak, in bytes.
 
     states are the v_i of the model's blocks (``carima.block_sizes``): nx = Σ v_i states,
     n = len(states) outputs, m inputs, N = horizon = max_i (p_i + d_i), Nu the control
@@ -373,130 +324,6 @@ def design_bytes(
     return int(1.25 * 8 * max(phases)) + (64 << 10)
 
 
-# ------------------------------------------------------------------ analysis (5.24)-(5.26)
-
-
-def _points(degree: int) -> tuple[Array, int]:
-    """Sample points x_k = e^(2πi (k + 1/2) / K), K a power of two > degree.
-
-    Half a step off x = 1, where every Ã_i vanishes (the Δ in the model).
-    """
-    n_pts = 1 << int(np.ceil(np.log2(degree + 2)))
-    return np.exp(2j * np.pi * (np.arange(n_pts) + 0.5) / n_pts), n_pts
-
-
-def _coefficients(values: Array, degree: int) -> Array:
-    """Coefficients 0..degree of real polynomials from their values at ``_points``.
-
-    values has the points on axis 0. The inverse FFT is perfectly conditioned on the unit
-    circle; what it returns beyond the degree bound, and as imaginary parts, is rounding,
-    and sets the floor below which a coefficient is taken as zero (so a delay shows as
-    exact leading zeros and the degree as the true one).
-    """
-    n_pts = values.shape[0]
-    shift = np.exp(-1j * np.pi * np.arange(n_pts) / n_pts).reshape(-1, *([1] * (values.ndim - 1)))
-    c = np.fft.fft(values, axis=0) * shift / n_pts
-    noise = max(
-        float(np.max(np.abs(c.imag), initial=0.0)),
-        float(np.max(np.abs(c[degree + 1 :]), initial=0.0)),
-    )
-    out = np.array(c[: degree + 1].real)
-    scale = float(np.max(np.abs(out), initial=0.0))
-    out[np.abs(out) <= max(100.0 * noise, 1e-15 * scale)] = 0.0
-    return out
-
-
-def _observable_response(den: Array, b_cols: Array, xs: Array) -> Array:
-    """x (I - x A_o)^-1 b at the points xs for an observable companion A_o of ``den``.
-
-    A_o has first column -den[1..v] and ones above the diagonal, so with x = z^-1 the
-    states obey x_1 = β/den (β = Σ_l b_l x^l) and x_l = x (b_l - den_l x_1 + x_(l+1)):
-    a backward recursion, O(v) per point. Returns (points, v, columns).
-    """
-    v, q = b_cols.shape
-    dp = np.zeros(v + 1)
-    dp[: den.size] = den
-    powers = xs[:, None] ** np.arange(1, v + 1)[None, :]  # (K, v)
-    x1 = (powers @ b_cols) / np.polynomial.polynomial.polyval(xs, dp)[:, None]  # (K, q)
-    out = np.zeros((xs.size, v, q), dtype=complex)
-    out[:, 0] = x1
-    nxt = np.zeros((xs.size, q), dtype=complex)
-    for ll in range(v - 1, 0, -1):
-        nxt = xs[:, None] * (b_cols[ll][None, :] - dp[ll + 1] * x1 + nxt)
-        out[:, ll] = nxt
-    return out
-
-
-def _h_r(d: GpcDtcDesign) -> TfMatrix:
-    """H_r = H (zI - A + B K_F)^-1 B = P_Δ (I + L)^-1, L = K_F (zI - A)^-1 B.
-
-    Its denominator is det(I - z^-1 (A - B K_F)) = Π Ã_i · det(I + L): the Π Ã_i are
-    known exactly and L is an m x m matrix, evaluated on the unit circle through the
-    observable structure. Forming the polynomial from the eigenvalues of A - B K_F would
-    not do: the delay states are a nilpotent block whose computed eigenvalues scatter on
-    a circle of radius eps^(1/d), and multiplying those out loses every digit.
-    """
-    mdl = d.model
-    n, m, nx = mdl.n, mdl.m, mdl.nx
-    xs, _ = _points(nx)
-    lmat = np.zeros((xs.size, m, m), dtype=complex)
-    p_delta = np.zeros((xs.size, n, m), dtype=complex)
-    a_all = np.ones(xs.size, dtype=complex)
-    for i, blk in enumerate(mdl.blocks):
-        resp = _observable_response(mdl.a_tilde[i], mdl.b[blk], xs)  # (K, v_i, m)
-        lmat += np.einsum("jl,klq->kjq", d.kf[:, blk], resp)
-        p_delta[:, i] = resp[:, 0]
-        a_all *= np.polynomial.polynomial.polyval(xs, mdl.a_tilde[i])
-    ipl = np.eye(m)[None] + lmat
-    den_vals = a_all * np.linalg.det(ipl)
-    num_vals = den_vals[:, None, None] * (p_delta @ np.linalg.inv(ipl))
-    den_c = poly.trim(_coefficients(den_vals, nx))
-    num_c = _coefficients(num_vals, nx)
-    return TfMatrix(
-        num=tuple(tuple(poly.trim(num_c[:, i, j]) / den_c[0] for j in range(m)) for i in range(n)),
-        den=tuple(tuple(den_c / den_c[0] for _ in range(m)) for _ in range(n)),
-    )
-
-
-def _v(d: GpcDtcDesign) -> TfMatrix:
-    """V = (K_F - K_E H)(zI - A + D H)^-1 D + K_E; column i lives on block i, over C_i.
-
-    A - D H is block-diagonal, block i the observable companion of C_i, and D's column i
-    is non-zero on block i only. (Sampling and interpolating C_i V is slightly more
-    accurate near z = 1 than multiplying the observable form's polynomials out.)
-    """
-    mdl = d.model
-    gain = d.kf - d.ke @ mdl.h
-    cols: list[list[Array]] = []
-    for i, blk in enumerate(mdl.blocks):
-        vi = blk.stop - blk.start
-        xs, _ = _points(vi)
-        resp = _observable_response(d.c[i], d.d_obs[blk, i : i + 1], xs)[:, :, 0]  # (K, v)
-        c_vals = np.polynomial.polynomial.polyval(xs, d.c[i])
-        vals = c_vals[:, None] * (resp @ gain[:, blk].T + d.ke[:, i][None, :])  # (K, m)
-        coef = _coefficients(vals, vi)
-        cols.append([poly.trim(coef[:, j]) for j in range(mdl.m)])
-    return TfMatrix(
-        num=tuple(tuple(cols[i][j] for i in range(mdl.n)) for j in range(mdl.m)),
-        den=tuple(tuple(d.c[i] for i in range(mdl.n)) for _ in range(mdl.m)),
-    )
-
-
-def gains(d: GpcDtcDesign) -> tuple[Array, Array, Array]:
-    """(K_r, K_F, K_E) of (5.11): m x n, m x nx and m x n."""
-    return d.kr.copy(), d.kf.copy(), d.ke.copy()
-
-
-def setpoint_response(d: GpcDtcDesign) -> TfMatrix:
-    """H_r(z) of (5.25)."""
-    return d.h_r()
-
-
-def robustness_filter(d: GpcDtcDesign) -> TfMatrix:
-    """V(z) of (5.26)."""
-    return d.v()
-
-
 # ------------------------------------------------------------------------- controller
 
 
@@ -511,8 +338,8 @@ class GpcDtc:
         u_max: float | Sequence[float] | Array = np.inf,
     ) -> None:
         n, m, nx = d.n, d.m, d.model.nx
-        lo = np.broadcast_to(np.asarray(u_min, dtype=float), (m,)).copy()
-        hi = np.broadcast_to(np.asarray(u_max, dtype=float), (m,)).copy()
+        lo = per_channel(u_min, m, "u_min")
+        hi = per_channel(u_max, m, "u_max")
         if np.any(~(lo < hi)):
             raise ValueError("u_min must be below u_max for every input")
         self.ts = ts
@@ -583,21 +410,16 @@ class GpcDtc:
         return np.minimum(np.maximum(uc, self._lo), self._hi)
 
     def step1(self, r: float, y: float, u_applied: float) -> float:
-        """``step`` for one input and one output on plain floats, the same arithmetic."""
+        """``step`` for one input and one output on plain floats (``step`` itself)."""
         if not self._siso:
             raise ValueError("step1 is for a one-input, one-output design")
-        w, z, nx = self._w, self._z, self._nx
-        w[nx] = u_applied - self._a_prev[0]
-        w[nx + 1] = y
-        w[nx + 2] = r
-        np.dot(self._big, w, out=z)
-        w[:nx] = z[:nx]
-        uc = u_applied + z[nx]
-        self._a_prev[0] = u_applied
-        self._uc = np.array((uc,))
-        self._pred = z[nx + 1 :].copy()
-        lo, hi = self._lo[0], self._hi[0]
-        return float(hi if uc > hi else (lo if uc < lo else uc))
+        return float(self.step(np.array((r,)), np.array((y,)), np.array((u_applied,)))[0])
+
+    def requested(self) -> Array:
+        return self._uc.copy()
+
+    def prediction(self) -> Array | None:
+        return self._pred.copy()
 
     def snapshot(self) -> Mapping[str, float]:
         out = {k: float(v) for k, v in zip(self._uc_keys, self._uc, strict=True)}
@@ -608,24 +430,11 @@ class GpcDtc:
 # ------------------------------------------------------------- constrained form (QP)
 
 
-@dataclass(frozen=True)
-class QpForm:
-    """The GPC-DTC's cost (5.7) as the positional QP of controllers/qp.py, and the tick as
-    affine maps of z = [x̄_(k-1) (nx); a_(k-2) (m); a_(k-1) (m); y_k (n); r_k (n); 1]."""
-
-    hess: Array  # Hq (m Nu square)
-    g: Array  # G M: the dynamic matrix of the positional moves (N n x m Nu)
-    state_z: Array  # the carried state [x̄_k; a_(k-1)] (nx + m rows)
-    h_z: Array  # h
-    f_z: Array  # f, the free response of the positional moves (N n rows)
-    u_prev_z: Array  # a_(k-1)
-    one_z: Array
-    unc_z: Array  # the unconstrained first move a_(k-1) + Δu_k of (5.11)
-    pred_z: Array  # ŷ_i(k + d_i | k), as GpcDtc reports it
-
-
 def qp_form(d: GpcDtcDesign) -> QpForm:
-    """``QpForm`` of a design (see the module docstring's constrained form)."""
+    """The constrained form of a design (see the module docstring), for
+    ``predictive.ConstrainedPredictive``; z = [x̄_(k-1) (nx); a_(k-2) (m); a_(k-1) (m);
+    y_k (n); r_k (n); 1], the carried state [x̄_k; a_(k-1)], the extra rows ŷ_i(k + d_i | k)
+    as ``GpcDtc`` reports them."""
     mdl = d.model
     n, m, nx, nu, big_n = d.n, d.m, mdl.nx, d.control_horizon, d.horizon
     nz = nx + 2 * m + 2 * n + 1
@@ -651,7 +460,18 @@ def qp_form(d: GpcDtcDesign) -> QpForm:
     h_z = gp @ (f_z - w_z) - md.T @ lam @ e0 @ a1_z
     unc_z = -np.linalg.solve(hess, h_z)[:m]
     pred_z = d.pred_rows @ xbar_z + np.diag(d.pred_from_y) @ y_z
+
+    def rest(y0: Array, u0: Array) -> tuple[Array, Array, Array]:
+        y = np.asarray(y0, dtype=float).reshape(-1)
+        u = np.asarray(u0, dtype=float).reshape(-1)
+        if y.size != n or u.size != m:
+            raise ValueError(f"reset needs {n} outputs and {m} inputs")
+        return np.concatenate([mdl.steady_state(y), u]), u, y
+
     return QpForm(
+        design=d,
+        n=n,
+        m=m,
         hess=hess,
         g=g_pos,
         state_z=np.vstack([xbar_z, a1_z]),
@@ -660,107 +480,20 @@ def qp_form(d: GpcDtcDesign) -> QpForm:
         u_prev_z=a1_z,
         one_z=one_z,
         unc_z=unc_z,
-        pred_z=pred_z,
+        extra_z=pred_z,
+        u_slot=slice(i_a1, i_y),
+        y_slot=slice(i_y, i_r),
+        r_slot=slice(i_r, i_1),
+        extra_keys=tuple(channel_keys("y_pred", n)),
+        predicts=True,
+        rest=rest,
     )
-
-
-class GpcDtcQp:
-    """The constrained GPC-DTC: the QP of (5.7) under ``limits`` each tick (see the module
-    docstring); 1-D arrays of n and m values.
-
-    The output is the QP's first move (``u_c_j`` in the snapshot: it lies within the
-    limits already), beside the unconstrained law's ``u_unc_j``, the predictions
-    ``y_pred_i``, the path ``qp_status`` (0 optimal, 1 output limits softened, 2 fallback:
-    the clipped unconstrained move), ``qp_iter`` and ``qp_exitflag``. The observer is
-    driven by ``u_applied``, as in the saturation-aware law.
-    """
-
-    def __init__(
-        self,
-        d: GpcDtcDesign,
-        ts: float,
-        limits: Limits,
-        *,
-        rho_soft: float = 1e-6,
-        iter_limit: int = 1000,
-        warm_start: bool = True,
-    ) -> None:
-        if not ts > 0:
-            raise ValueError("the sample time must be positive")
-        self.ts = float(ts)
-        self.design = d
-        self.limits = limits
-        self.n, self.m = d.n, d.m
-        form = qp_form(d)
-        self.form = form
-        self._core = AffineQp.of(
-            form.hess,
-            form.g,
-            limits,
-            d.n,
-            state_z=form.state_z,
-            h_z=form.h_z,
-            free_z=form.f_z,
-            u_prev_z=form.u_prev_z,
-            one_z=form.one_z,
-            unc_z=form.unc_z,
-            extra_z=form.pred_z,
-            rho_soft=rho_soft,
-            iter_limit=iter_limit,
-            warm_start=warm_start,
-        )
-        self.qp = self._core.qp
-        nx, m, n = d.model.nx, d.m, d.n
-        # The slots of z = [x̄_(k-1); a_(k-2); a_(k-1); y_k; r_k; 1] a tick fills.
-        self._s_u = slice(nx + m, nx + 2 * m)
-        self._s_y = slice(nx + 2 * m, nx + 2 * m + n)
-        self._s_r = slice(nx + 2 * m + n, nx + 2 * m + 2 * n)
-        self._pred_keys = channel_keys("y_pred", n)
-        self.reset(np.zeros(n), np.clip(np.zeros(m), limits.u_min, limits.u_max))
-
-    def reset(self, y0: Array, u0: Array) -> None:
-        """At rest at (y0, u0): the observer at the model's steady state for y0."""
-        y = np.asarray(y0, dtype=float).reshape(-1)
-        u = np.asarray(u0, dtype=float).reshape(-1)
-        if y.size != self.n or u.size != self.m:
-            raise ValueError(f"reset needs {self.n} outputs and {self.m} inputs")
-        self._core.reset(np.concatenate([self.design.model.steady_state(y), u]), u)
-        self._core.extra[:] = y
-
-    def step(self, r: Array, y: Array, u_applied: Array) -> Array:
-        core = self._core
-        z = core.z
-        z[self._s_u] = u_applied
-        z[self._s_y] = y
-        z[self._s_r] = r
-        return np.array(core.step(np.asarray(u_applied, dtype=float).tolist()))
-
-    def problem(self) -> tuple[Array, Array, Array, Array, Array, int]:
-        """The last tick's QP as DAQP received it (``AffineQp.problem``)."""
-        return self._core.problem()
-
-    def last_plan(self) -> tuple[Array | None, Array]:
-        """(U of the last QP, or None on the fallback path; its free response f)."""
-        plan = self.qp.plan
-        f = self.form.f_z @ self._core.last_z()
-        return (None if plan is None else plan.copy()), f
-
-    def snapshot(self) -> Mapping[str, float]:
-        snap = self._core.snapshot()
-        snap.update(zip(self._pred_keys, self._core.extra.tolist(), strict=True))
-        return snap
 
 
 __all__ = [
     "GpcDtc",
     "GpcDtcDesign",
-    "GpcDtcQp",
-    "QpForm",
-    "TfMatrix",
     "design",
     "design_bytes",
-    "gains",
     "qp_form",
-    "robustness_filter",
-    "setpoint_response",
 ]

@@ -29,7 +29,7 @@ f = F s_k, F = [H Ã^(i-1)]_i; the inputs are held after the control horizon Nu
 (u_(k+j) = u_(k+Nu-1) for j >= Nu), so G's last block column sums the remaining Markov
 parameters H Ã^(l-1) B̃. U = [u_k; ...; u_(k+Nu-1)], move by move (u_(k+j) in R^m).
 
-Cost (6.19)-(6.22), W = r_k·1 (the future reference held at r_k, CONTRACT.md §2):
+Cost (6.19)-(6.22), W = r_k·1 (the future reference held at r_k, docs/contract.md §2):
 
     J = (Y - W)' Q (Y - W) + Σ_j (ΔU_j)' R_Δj ΔU_j + Σ_j (U_j - U_ref,j)' R_uj (U_j - U_ref,j)
 
@@ -54,10 +54,10 @@ driven by u_applied, the input the actuators delivered, and the request is clipp
 [u_min, u_max]; a saturated input therefore never winds up a model state.
 ``NaiveGpcMr`` drives both with its own unclipped request instead (for comparisons).
 
-Constrained case (§6.4.5, ``GpcMrQp``): minimise (6.21) subject to the amplitude, rate
-and output limits each tick, by the QP layer of controllers/qp.py (DAQP, warm-started,
-output limits softened when infeasible, the clipped unconstrained move as the last
-resort); see that module for the defined fallback order.
+Constrained case (§6.4.5, ``qp_form`` run by ``predictive.ConstrainedPredictive``):
+minimise (6.21) subject to the amplitude, rate and output limits each tick, by the QP
+layer of controllers/qp.py (DAQP, warm-started, output limits softened when infeasible,
+the clipped unconstrained move as the last resort); see that module for the defined fallback order.
 
 Every step is one affine map of z = [s_(k-1); u_(k-1); y_k; r_k; 1]: the new s_k, the
 innovation e_k and either the request (6.25) or the QP's linear term h and free response
@@ -73,49 +73,35 @@ from typing import Any
 
 import numpy as np
 
-from controllers import poly
+from controllers import carima, poly
+from controllers.arrays import floats, per_channel
 from controllers.base import channel_keys
-from controllers.qp import AffineQp, Limits
+from controllers.predictive import QpForm
 
 Array = np.ndarray
 Element = tuple[Sequence[float] | Array, Sequence[float] | Array, int]
-
-_ROOT_MATCH = 1e-9
-
 
 # ----------------------------------------------------------------------- prediction model
 
 
 def _common_denominator(dens: Sequence[Array]) -> tuple[Array, list[Array]]:
-    """A (the product of the distinct D_j, shared poles once) and the cofactors A / D_j."""
-    groups = [list(poly.roots(d)) for d in dens]
-    acc: list[complex] = []
-    shared = False
-    for rts in groups:
-        pool = list(acc)
-        for p in rts:
-            hit = next(
-                (i for i, a in enumerate(pool) if abs(a - p) <= _ROOT_MATCH * max(1.0, abs(p))),
-                None,
-            )
-            if hit is None:
-                acc.append(p)
-            else:
-                pool.pop(hit)
-                shared = True
-    if not shared:
-        # No pole in common: plain products, exact to the last digit.
-        a = poly.mul(*dens)
+    """A (``carima.common_denominator``: shared poles once) and the cofactors A / D_j.
+
+    With no pole in common A is the plain product and A / D_j the product of the others,
+    exact to the last digit; otherwise each cofactor is formed from A's remaining roots.
+    """
+    a, acc = carima.common_denominator(dens)
+    if a.size - 1 == sum(d.size - 1 for d in dens):
         cof = [poly.mul(*(d for i, d in enumerate(dens) if i != j)) for j in range(len(dens))]
         return a, cof
     cofs = []
-    for rts in groups:
+    for d in dens:
         rest = list(acc)
-        for p in rts:
+        for p in poly.roots(d):
             hit = min(range(len(rest)), key=lambda i: abs(rest[i] - p))
             rest.pop(hit)
         cofs.append(poly.from_roots(rest))
-    return poly.from_roots(acc), cofs
+    return a, cofs
 
 
 @dataclass(frozen=True)
@@ -178,17 +164,8 @@ def prediction_model(
     if cc.size > 1 and np.any(np.abs(poly.roots(cc)) >= 1.0):
         raise ValueError("the roots of C (the observer poles) must lie inside the unit circle")
     n = max(a_t.size - 1, max(b.size for b in b_t) - 1, cc.size - 1)
-    a_pad = np.zeros(n + 1)
-    a_pad[: a_t.size] = a_t
-    c_pad = np.zeros(n + 1)
-    c_pad[: cc.size] = cc
-    am = np.zeros((n, n))
-    am[:, 0] = -a_pad[1:]
-    am[:-1, 1:] = np.eye(n - 1)
-    bm = np.zeros((n, len(b_t)))
-    for j, b in enumerate(b_t):
-        bm[: b.size - 1, j] = b[1:]
-    dv = c_pad[1:] - a_pad[1:]
+    am, bm = carima.observable_form(a_t, b_t, n)
+    dv = carima.observer_column(cc, a_t, n)
     return PredictionModel(a_t, tuple(b_t), cc, tuple(delays), am, bm, dv)
 
 
@@ -222,7 +199,7 @@ def design_bytes(
     output_rows: int = 0,
 ) -> int:
     """An upper estimate of the memory ``predictive_design``, the controller (``GpcMr``,
-    or ``GpcMrQp`` with ``qp``) and ``as_dict`` take at their peak, in bytes.
+    or its constrained form with ``qp``) and ``as_dict`` take at their peak, in bytes.
 
     n = states (``state_size``), m inputs, rows = N2 - N1 + 1 predicted steps, last = N2,
     Nu the control horizon; M = m Nu moves, nz = n + m + 3 entries of z. What grows, in
@@ -305,20 +282,20 @@ class PredictiveDesign:
             "control_horizon": self.control_horizon,
             "delay_steps": list(mdl.delays),
             "q": self.q,
-            "r_du": _lst(self.r_du),
-            "r_u": _lst(self.r_u),
-            "u_ref": _lst(self.u_ref),
+            "r_du": floats(self.r_du),
+            "r_u": floats(self.r_u),
+            "u_ref": floats(self.u_ref),
             "model": {
-                "a": _lst(mdl.a_tilde),
-                "b": [_lst(b) for b in mdl.b_tilde],
-                "c": _lst(mdl.c),
+                "a": floats(mdl.a_tilde),
+                "b": [floats(b) for b in mdl.b_tilde],
+                "c": floats(mdl.c),
             },
             "gains": {
-                "k_r": _lst(self.k_r),
-                "k_f": [_lst(row) for row in self.k_f],
-                "k_e": _lst(self.k_e),
-                "k_p": [_lst(row) for row in self.k_p],
-                "k_ur": [_lst(row) for row in self.k_ur],
+                "k_r": floats(self.k_r),
+                "k_f": [floats(row) for row in self.k_f],
+                "k_e": floats(self.k_e),
+                "k_p": [floats(row) for row in self.k_p],
+                "k_ur": [floats(row) for row in self.k_ur],
             },
         }
         if self.kind == "gpc-mr":
@@ -331,10 +308,6 @@ class PredictiveDesign:
         return out
 
 
-def _lst(a: Array) -> list[float]:
-    return [float(x) for x in np.asarray(a).reshape(-1)]
-
-
 def _weights(value: float | Sequence[float], m: int, name: str) -> Array:
     arr = np.asarray(value, dtype=float).reshape(-1)
     if arr.size == 1:
@@ -344,6 +317,30 @@ def _weights(value: float | Sequence[float], m: int, name: str) -> Array:
     if not np.all(np.isfinite(arr)) or np.any(arr < 0):
         raise ValueError(f"{name} must be finite and >= 0")
     return arr
+
+
+def _window(first: int, last: int, control_horizon: int) -> tuple[int, int]:
+    """(Nu, N2 - N1 + 1) of a valid prediction window and control horizon."""
+    nu = int(control_horizon)
+    if not (isinstance(first, int | np.integer) and isinstance(last, int | np.integer)):
+        raise ValueError("the prediction window must be whole numbers of samples")
+    if not 1 <= first <= last:
+        raise ValueError(f"the prediction window {first}..{last} must satisfy 1 <= N1 <= N2")
+    ny = last - first + 1
+    if nu != control_horizon or not 1 <= nu <= ny:
+        raise ValueError(f"control_horizon must be a whole number in 1..{ny} (the horizon)")
+    return nu, ny
+
+
+def _check_positive_definite(hess: Array) -> None:
+    try:
+        np.linalg.cholesky(hess)
+    except np.linalg.LinAlgError:
+        raise ValueError(
+            "the cost is not positive definite: some input move changes neither the "
+            "predicted output nor a weighted term (lengthen the horizon, shorten "
+            "control_horizon or add a weight on that input)"
+        ) from None
 
 
 def predictive_design(
@@ -359,17 +356,14 @@ def predictive_design(
     c: Sequence[float] | None = None,
     kind: str = "gpc-mr",
 ) -> PredictiveDesign:
-    """The general design behind ``design``, ``design_gpc2`` and ``design_gpc``."""
+    """The general design behind ``design``, ``design_gpc2`` and ``design_gpc``.
+
+    Slightly long: it builds the cost, the law's gains and the tick's maps of z in the
+    order of the module docstring, (6.16) to (6.25), so each matrix can be checked there.
+    """
     mdl = prediction_model(elements, c)
     n, m = mdl.n, mdl.m
-    nu = int(control_horizon)
-    if not (isinstance(first, int | np.integer) and isinstance(last, int | np.integer)):
-        raise ValueError("the prediction window must be whole numbers of samples")
-    if not 1 <= first <= last:
-        raise ValueError(f"the prediction window {first}..{last} must satisfy 1 <= N1 <= N2")
-    ny = last - first + 1
-    if nu != control_horizon or not 1 <= nu <= ny:
-        raise ValueError(f"control_horizon must be a whole number in 1..{ny} (the horizon)")
+    nu, ny = _window(first, last, control_horizon)
     if not (math.isfinite(q) and q > 0):
         raise ValueError("q must be positive")
     rd = _weights(r_du, m, "r_du")
@@ -379,28 +373,8 @@ def predictive_design(
     if uref.size != m or not np.all(np.isfinite(uref)):
         raise ValueError(f"u_ref needs 1 or {m} finite values")
 
-    # Markov parameters H Ã^(l-1) B̃, l = 1 .. N2, and F's rows H Ã^(i-1).
     am, bm, dv = mdl.am, mdl.bm, mdl.dv
-    markov = np.zeros((last + 1, m))
-    v = bm.copy()
-    w = np.zeros(n)
-    w[0] = 1.0
-    f = np.zeros((ny, n))
-    for step in range(1, last + 1):
-        markov[step] = v[0]
-        v = am @ v
-        if step >= first:
-            f[step - first] = w
-        w = w @ am
-    cum = np.cumsum(markov, axis=0)  # cum[t] = Σ_(l=1..t) markov[l]
-    g = np.zeros((ny, m * nu))
-    for r_i, i in enumerate(range(first, last + 1)):
-        for j in range(nu - 1):
-            if i - j >= 1:
-                g[r_i, j * m : (j + 1) * m] = markov[i - j]
-        t = i - nu + 1
-        if t >= 1:
-            g[r_i, (nu - 1) * m :] = cum[t]
+    f, g = carima.positional_predictions(am, bm, first, last, nu)
 
     md = np.eye(m * nu) - np.eye(m * nu, k=-m)
     e0 = np.zeros((m * nu, m))
@@ -410,14 +384,7 @@ def predictive_design(
     tile = np.tile(np.eye(m), (nu, 1))  # U_ref = tile @ u_ref
     hess = q * g.T @ g + md.T @ r_d @ md + r_l
     hess = 0.5 * (hess + hess.T)
-    try:
-        np.linalg.cholesky(hess)
-    except np.linalg.LinAlgError:
-        raise ValueError(
-            "the cost is not positive definite: some input move changes neither the "
-            "predicted output nor a weighted term (lengthen the horizon, shorten "
-            "control_horizon or add a weight on that input)"
-        ) from None
+    _check_positive_definite(hess)
     k_all = np.linalg.solve(hess, np.eye(m * nu))
     k = k_all[:m]
 
@@ -539,7 +506,7 @@ def design_gpc(
 ) -> PredictiveDesign:
     """The SISO GPC on the same observer (C = 1: the textbook predictor), for its QP form.
 
-    As CONTRACT.md §2's ``gpc``: predictions d+1 .. d+N, Δu weighted by lam.
+    As docs/contract.md §2's ``gpc``: predictions d+1 .. d+N, Δu weighted by lam.
     """
     d = int(element[2])
     return predictive_design(
@@ -556,55 +523,16 @@ def design_gpc(
 # -------------------------------------------------------------------------- controllers
 
 
-def _limit_vector(value: float | Sequence[float] | Array, m: int, name: str) -> Array:
-    arr = np.asarray(value, dtype=float).reshape(-1)
-    if arr.size == 1:
-        arr = np.full(m, float(arr[0]))
-    if arr.size != m or np.any(np.isnan(arr)):
-        raise ValueError(f"{name} needs 1 or {m} values (one per input)")
-    return arr
+def _rest(d: PredictiveDesign, y0: Array, u0: Array) -> tuple[Array, Array]:
+    """(s_(k-1), u0) at rest at (y0, u0): x_k = s_(k-1) + B̃ u0 is the steady state."""
+    y = float(np.asarray(y0, dtype=float).reshape(-1)[0])
+    u = np.asarray(u0, dtype=float).reshape(-1)
+    if u.size != d.m:
+        raise ValueError(f"u0 needs {d.m} values, got {u.size}")
+    return d.model.steady_state(y, u) - d.model.bm @ u, u
 
 
-class _Observer:
-    """The state shared by both forms: s_(k-1) and the step's input vector z."""
-
-    def __init__(self, d: PredictiveDesign, ts: float) -> None:
-        if not ts > 0:
-            raise ValueError("the sample time must be positive")
-        self.ts = float(ts)
-        self.design = d
-        self._n, self._m = d.n, d.m
-        n, m = self._n, self._m
-        self._iu, self._iy, self._ir = n, n + m, n + m + 1
-        self._z = np.zeros(n + m + 3)
-        self._z[n + m + 2] = 1.0
-        self._e = 0.0
-
-    def _reset_state(self, y0: Array, u0: Array) -> tuple[float, Array]:
-        y = float(np.asarray(y0, dtype=float).reshape(-1)[0])
-        u = np.asarray(u0, dtype=float).reshape(-1)
-        if u.size != self._m:
-            raise ValueError(f"u0 needs {self._m} values, got {u.size}")
-        mdl = self.design.model
-        # s_(k-1) such that x_k = s_(k-1) + B̃ u0 is the steady state at (y0, u0).
-        self._z[: self._n] = mdl.steady_state(y, u) - mdl.bm @ u
-        self._e = 0.0
-        return y, u
-
-    def state(self) -> Array:
-        """s_k = Ã x_k + D e_k after the last step (a copy): the model state at k+1 less the
-        effect of u_k, from which F s_k is the free response."""
-        return self._z[: self._n].copy()
-
-    def _load(self, r: Array, y: Array, u_in: Array) -> Array:
-        z = self._z
-        z[self._iu : self._iy] = u_in
-        z[self._iy] = y[0]
-        z[self._ir] = r[0]
-        return z
-
-
-class GpcMr(_Observer):
+class GpcMr:
     """The unconstrained law (6.25), saturation-aware; 1-D arrays, y and r of size 1.
 
     The request is clipped to [u_min, u_max] (scalars or one per input); the observer
@@ -618,12 +546,21 @@ class GpcMr(_Observer):
         u_min: float | Sequence[float] | Array = -np.inf,
         u_max: float | Sequence[float] | Array = np.inf,
     ) -> None:
-        super().__init__(d, ts)
-        self.u_min = _limit_vector(u_min, d.m, "u_min")
-        self.u_max = _limit_vector(u_max, d.m, "u_max")
+        if not ts > 0:
+            raise ValueError("the sample time must be positive")
+        self.ts = float(ts)
+        self.design = d
+        n, m = d.n, d.m
+        self._n, self._m = n, m
+        self._iu, self._iy, self._ir = n, n + m, n + m + 1
+        # z = [s_(k-1) (n); u_(k-1) (m); y_k; r_k; 1]
+        self._z = np.zeros(n + m + 3)
+        self._z[n + m + 2] = 1.0
+        self._e = 0.0
+        self.u_min = per_channel(u_min, d.m, "u_min")
+        self.u_max = per_channel(u_max, d.m, "u_max")
         if np.any(self.u_min >= self.u_max):
             raise ValueError("u_min must be below u_max for every input")
-        n = d.n
         # One matrix: rows s_k (n), the request (m), e_k (1).
         self._t = np.ascontiguousarray(np.vstack([d.s_z, d.u_z, d.e_z[None, :]]))
         self._n_s = n
@@ -634,14 +571,24 @@ class GpcMr(_Observer):
     def reset(self, y0: Array, u0: Array) -> None:
         """Steady state at (y0, u0); the next request is u0 when (y0, u0) is an equilibrium
         of the cost (for GPC-MR: u2_0 = u2_ref)."""
-        _, u = self._reset_state(y0, u0)
+        s, u = _rest(self.design, y0, u0)
+        self._z[: self._n] = s
+        self._e = 0.0
         self._req = u.copy()
+
+    def state(self) -> Array:
+        """s_k = Ã x_k + D e_k after the last step (a copy): the model state at k+1 less the
+        effect of u_k, from which F s_k is the free response."""
+        return self._z[: self._n].copy()
 
     def _u_in(self, u_applied: Array) -> Array:
         return u_applied
 
     def step(self, r: Array, y: Array, u_applied: Array) -> Array:
-        z = self._load(r, y, self._u_in(u_applied))
+        z = self._z
+        z[self._iu : self._iy] = self._u_in(u_applied)
+        z[self._iy] = y[0]
+        z[self._ir] = r[0]
         out = self._t @ z
         n = self._n_s
         z[:n] = out[:n]
@@ -649,6 +596,12 @@ class GpcMr(_Observer):
         self._req = req
         self._e = float(out[-1])
         return np.minimum(np.maximum(req, self.u_min), self.u_max)
+
+    def requested(self) -> Array:
+        return np.array(self._req, dtype=float)
+
+    def prediction(self) -> Array | None:
+        return None
 
     def snapshot(self) -> Mapping[str, float]:
         snap = {k: float(v) for k, v in zip(self._keys, self._req, strict=True)}
@@ -667,94 +620,46 @@ class NaiveGpcMr(GpcMr):
         return self._req
 
 
-class GpcMrQp(_Observer):
-    """The constrained form (§6.4.5): a QP each tick (controllers/qp.py).
+def qp_form(d: PredictiveDesign) -> QpForm:
+    """The constrained form (§6.4.5) of a design, for ``predictive.ConstrainedPredictive``:
+    minimise (6.21) under the amplitude, rate and output limits each tick. One product of
+    a fixed matrix with z = [s_(k-1); u_(k-1); y_k; r_k; 1] gives s_k, h, every bound of
+    the QP, the unconstrained move and e_k (reported as ``e``)."""
+    n, m = d.n, d.m
+    nz = n + m + 3
+    up_z = np.zeros((m, nz))
+    up_z[:, n : n + m] = np.eye(m)
+    one_z = np.zeros(nz)
+    one_z[-1] = 1.0
+    iu, iy, ir = n, n + m, n + m + 1
 
-    ``limits`` holds the amplitude (u_min, u_max), rate (du_max) and output (y_min, y_max,
-    over the prediction window) limits. The output is the QP's first move; it is also the
-    request the snapshot reports (``u_c`` / ``u_c_j``: the QP plans within the limits,
-    so the loop's clip leaves it alone), beside the unconstrained law's ``u_unc_j``, the
-    path taken as ``qp_status`` (0 optimal, 1 output limits softened, 2 fallback: the
-    clipped unconstrained move) and the solver's ``qp_iter`` and ``qp_exitflag``.
+    def rest(y0: Array, u0: Array) -> tuple[Array, Array, Array]:
+        return (*_rest(d, y0, u0), np.zeros(1))
 
-    One product of a fixed matrix with z gives s_k, h, every bound of the QP, the
-    unconstrained move and e_k (``qp.AffineQp``); DAQP then reads h and the bounds where
-    they lie.
-    """
-
-    def __init__(
-        self,
-        d: PredictiveDesign,
-        ts: float,
-        limits: Limits,
-        *,
-        rho_soft: float = 1e-6,
-        iter_limit: int = 1000,
-        warm_start: bool = True,
-    ) -> None:
-        super().__init__(d, ts)
-        self.limits = limits
-        n, m = d.n, d.m
-        nz = n + m + 3
-        up_z = np.zeros((m, nz))
-        up_z[:, n : n + m] = np.eye(m)
-        one_z = np.zeros(nz)
-        one_z[-1] = 1.0
-        self._core = AffineQp.of(
-            d.hess,
-            d.g,
-            limits,
-            1,
-            state_z=d.s_z,
-            h_z=d.h_z,
-            free_z=d.f_z,
-            u_prev_z=up_z,
-            one_z=one_z,
-            unc_z=d.u_z,
-            extra_z=d.e_z[None, :],
-            rho_soft=rho_soft,
-            iter_limit=iter_limit,
-            warm_start=warm_start,
-        )
-        self.qp = self._core.qp
-        self._s_u = slice(self._iu, self._iy)
-        self._s_y = slice(self._iy, self._ir)
-        self._s_r = slice(self._ir, self._ir + 1)
-        self.reset(np.zeros(1), np.clip(np.zeros(m), limits.u_min, limits.u_max))
-
-    def reset(self, y0: Array, u0: Array) -> None:
-        _, u = self._reset_state(y0, u0)
-        self._core.reset(self._z[: self._n], u)
-
-    def state(self) -> Array:
-        return self._core.state.copy()
-
-    def step(self, r: Array, y: Array, u_applied: Array) -> Array:
-        core = self._core
-        z = core.z
-        z[self._s_u] = u_applied
-        z[self._s_y] = y
-        z[self._s_r] = r
-        return np.array(core.step(u_applied.tolist()))
-
-    def problem(self) -> tuple[Array, Array, Array, Array, Array, int]:
-        """The last tick's QP as DAQP received it (``AffineQp.problem``)."""
-        return self._core.problem()
-
-    def last_plan(self) -> tuple[Array | None, Array]:
-        """(U of the last QP, or None on the fallback path; the free response F s_k)."""
-        plan = self.qp.plan
-        return (None if plan is None else plan.copy()), self.design.f @ self.state()
-
-    def snapshot(self) -> Mapping[str, float]:
-        snap = self._core.snapshot()
-        snap["e"] = float(self._core.extra[0])
-        return snap
+    return QpForm(
+        design=d,
+        n=1,
+        m=m,
+        hess=d.hess,
+        g=d.g,
+        state_z=d.s_z,
+        h_z=d.h_z,
+        f_z=d.f_z,
+        u_prev_z=up_z,
+        one_z=one_z,
+        unc_z=d.u_z,
+        extra_z=d.e_z[None, :],
+        u_slot=slice(iu, iy),
+        y_slot=slice(iy, ir),
+        r_slot=slice(ir, ir + 1),
+        extra_keys=("e",),
+        predicts=False,
+        rest=rest,
+    )
 
 
 __all__ = [
     "GpcMr",
-    "GpcMrQp",
     "NaiveGpcMr",
     "PredictionModel",
     "PredictiveDesign",
@@ -764,5 +669,6 @@ __all__ = [
     "design_gpc2",
     "prediction_model",
     "predictive_design",
+    "qp_form",
     "state_size",
 ]

@@ -138,6 +138,12 @@ class Pid:
         self._p, self._d, self._y, self._uc = p, d, y, uc
         return self.u_max if uc > self.u_max else (self.u_min if uc < self.u_min else uc)
 
+    def requested(self) -> Array:
+        return np.array((self._uc,))
+
+    def prediction(self) -> Array | None:
+        return None
+
     def snapshot(self) -> Mapping[str, float]:
         """The request and its terms: u_c = p + i + d (i is the integral, or the bias)."""
         return {"u_c": self._uc, "p": self._p, "i": self._uc - self._p - self._d, "d": self._d}

@@ -55,6 +55,7 @@ from dataclasses import dataclass
 import daqp
 import numpy as np
 
+from controllers.arrays import per_channel
 from controllers.base import channel_keys
 
 Array = np.ndarray
@@ -84,25 +85,6 @@ class QpStatus(enum.IntEnum):
 _OPTIMAL = QpStatus.OPTIMAL
 
 
-def _per_channel(
-    value: float | Sequence[float] | Array | None,
-    m: int,
-    default: float,
-    name: str,
-    channel: str = "input",
-) -> Array:
-    if value is None:
-        return np.full(m, default)
-    arr = np.asarray(value, dtype=float).reshape(-1)
-    if arr.size == 1:
-        arr = np.full(m, float(arr[0]))
-    if arr.size != m:
-        raise ValueError(f"{name} needs 1 or {m} values (one per {channel}), got {arr.size}")
-    if np.any(np.isnan(arr)):
-        raise ValueError(f"{name} must not be NaN")
-    return arr
-
-
 @dataclass(frozen=True)
 class Limits:
     """Input amplitude and rate limits (one per input) and output limits (one per output).
@@ -130,15 +112,15 @@ class Limits:
         n: int = 1,
     ) -> Limits:
         """Limits for m inputs and n outputs; a scalar applies to every channel."""
-        lo = _per_channel(u_min, m, -math.inf, "u_min")
-        hi = _per_channel(u_max, m, math.inf, "u_max")
-        du = _per_channel(du_max, m, math.inf, "du_max")
+        lo = per_channel(u_min, m, "u_min", default=-math.inf)
+        hi = per_channel(u_max, m, "u_max", default=math.inf)
+        du = per_channel(du_max, m, "du_max", default=math.inf)
         if np.any(lo >= hi):
             raise ValueError("u_min must be below u_max for every input")
         if np.any(du <= 0):
             raise ValueError("du_max must be positive")
-        ylo = _per_channel(y_min, n, -math.inf, "y_min", "output")
-        yhi = _per_channel(y_max, n, math.inf, "y_max", "output")
+        ylo = per_channel(y_min, n, "y_min", "output", -math.inf)
+        yhi = per_channel(y_max, n, "y_max", "output", math.inf)
         if np.any(ylo >= yhi):
             raise ValueError("y_min must be below y_max for every output")
         return cls(lo, hi, du, ylo, yhi)
@@ -270,6 +252,9 @@ class MpcQp:
         iter_limit: int = 1000,
         warm_start: bool = True,
     ) -> None:
+        """Lay out the constraint rows (simple bounds, rate rows, output rows) and their
+        constant bounds. Long on purpose: every row offset below is one of DAQP's array
+        layout, and kept in one place they cannot drift apart."""
         hess = np.ascontiguousarray(hess, dtype=float)
         g = np.asarray(g, dtype=float)
         nv = hess.shape[0]

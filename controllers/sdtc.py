@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controllers import poly
+from controllers.arrays import floats
 from controllers.filters import Iir
 
 Array = np.ndarray
@@ -65,12 +66,12 @@ class SdtcDesign:
         return {
             "type": "sdtc",
             "delay_steps": self.delay_steps,
-            "model": {"num": _lst(self.num), "den": _lst(self.den)},
-            "f1": _lst(self.f1),
-            "f2": _lst(self.f2),
+            "model": {"num": floats(self.num), "den": floats(self.den)},
+            "f1": floats(self.f1),
+            "f2": floats(self.f2),
             "kr": float(self.kr),
-            "v": {"num": _lst(self.v_num), "den": _lst(self.v_den)},
-            "s": {"num": _lst(self.s_num), "den": _lst(self.s_den)},
+            "v": {"num": floats(self.v_num), "den": floats(self.v_den)},
+            "s": {"num": floats(self.s_num), "den": floats(self.s_den)},
         }
 
     def target(self) -> Array:
@@ -78,10 +79,6 @@ class SdtcDesign:
         return poly.add(
             poly.mul(self.den, poly.add(np.ones(1), self.f1)), poly.mul(self.num, self.f2)
         )
-
-
-def _lst(p: Array) -> list[float]:
-    return [float(x) for x in p]
 
 
 def prediction_filter(d: SdtcDesign) -> tuple[Array, Array] | None:
@@ -141,7 +138,11 @@ def design(
     filter_den: Array,
     keep_poles: Sequence[complex] = (),
 ) -> SdtcDesign:
-    """Design an SDTC for Gn = num/den with d = delay_steps (num[0] must be 0)."""
+    """Design an SDTC for Gn = num/den with d = delay_steps (num[0] must be 0).
+
+    Long on purpose: it follows chapter 3 step by step, primary controller (3.5)-(3.10),
+    then the filter and S, each checked where the thesis introduces it.
+    """
     n, dd, d = poly.delayed_model(np.asarray(num), np.asarray(den), delay_steps)
 
     # Primary controller (3.5)-(3.10).
@@ -324,13 +325,22 @@ class Sdtc:
         u = self.u_max if uc > self.u_max else (self.u_min if uc < self.u_min else uc)
         return u
 
+    def requested(self) -> Array:
+        return np.array((self._unsat,))
+
+    def prediction(self) -> Array | None:
+        if self._pred is not None:
+            return np.array((self._y_pred,))
+        if self._pred_fir is not None:
+            past = self._s.inputs()[: self._pred_fir.size]  # u_(k-1), u_(k-2), ...
+            return np.array((self._y + float(np.dot(self._pred_fir, past)),))
+        return None
+
     def snapshot(self) -> Mapping[str, float]:
         snap = {"u_c": self._unsat, "v_y": self._v.last, "s_u": self._s.last}
-        if self._pred is not None:
-            snap["y_pred"] = self._y_pred
-        elif self._pred_fir is not None:
-            past = self._s.inputs()[: self._pred_fir.size]  # u_(k-1), u_(k-2), ...
-            snap["y_pred"] = self._y + float(np.dot(self._pred_fir, past))
+        pred = self.prediction()
+        if pred is not None:
+            snap["y_pred"] = float(pred[0])
         return snap
 
 

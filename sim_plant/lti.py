@@ -157,12 +157,6 @@ def poly_from_roots(roots: Sequence[complex] | Array) -> Array:
     return np.real_if_close(c, tol=1e6).astype(float) if np.iscomplexobj(c) else c.astype(float)
 
 
-def poly_eval_z(p: Array, z: complex) -> complex:
-    """Evaluate a z^-1 polynomial at z (that is, substitute z^-1 = 1/z)."""
-    x = 1.0 / z
-    return complex(np.polyval(np.asarray(p)[::-1], x))
-
-
 # --------------------------------------------------------------------------- sampling
 
 

@@ -1,4 +1,4 @@
-"""The contract every controller keeps (STYLE.md, "Contract suites run over every
+"""The contract every controller keeps (docs/architecture.md, "Contract suites run over every
 implementation"), run over every controller type.
 
 A new controller type joins the suite with one entry in CASES: how to make it, the
@@ -7,8 +7,11 @@ plant it is designed for, its input limits and the plant's rest output.
 What is checked, per case:
 
 - protocol: it is a ``controllers.base.Controller``; its snapshot holds floats and
-  reports the unsaturated request as ``u_c`` (one input) or ``u_c_1`` .. ``u_c_m``, which
-  is how chamber/loop.py's ``requested_input`` reads it;
+  reports the unsaturated request as ``u_c`` (one input) or ``u_c_1`` .. ``u_c_m``, the
+  same values as ``requested()`` (which the loop reads); ``prediction()`` has one value
+  per output or is None;
+- scalar fast path: where ``controllers.base.scalar_step`` finds ``step1`` (one input,
+  one output), it returns what ``step`` does, on random inputs;
 - limits: for random (r, y, u_applied) every output lies within [u_min, u_max], and is
   the request clipped to them;
 - finite: finite inputs, large ones included, never give a NaN or an infinity;
@@ -49,9 +52,10 @@ import numpy as np
 import pytest
 
 from controllers import gpc, gpc_dtc, gpc_mr, sdtc
-from controllers.base import Controller
+from controllers.base import Controller, scalar_step
 from controllers.decentralized import Decentralized
 from controllers.pid import Pid
+from controllers.predictive import ConstrainedPredictive
 from controllers.qp import Limits
 from sim_plant import lti
 from sim_plant.plant import DelayedLinearPlant
@@ -77,7 +81,7 @@ _E538 = tuple(tuple(lti.sample_tf(n, d, TS, h) for n, d, h in row) for row in _C
 CHAMBER_538 = lti.DiscreteModel(_E538, TS)
 CHAMBER_538_SWAPPED = lti.DiscreteModel(tuple((row[1], row[0]) for row in _E538), TS)
 P22 = lti.DiscreteModel(((_E538[1][1],),), TS)
-# Thesis (6.26), d1 read as 4 (thesis/NOTES.md), one sample a minute (§6.5.1's figure):
+# Thesis (6.26), d1 read as 4 (docs/thesis-notes.md), one sample a minute (§6.5.1's figure):
 # [0.1 z^-4/(z - 0.99), 0.5 z^-1/(z - 0.47)], two inputs, one output.
 TS_626 = 1.0
 _E626 = (
@@ -240,8 +244,8 @@ CASES = [
     ),
     Case(
         "gpc-mr-qp-6.26",
-        lambda: gpc_mr.GpcMrQp(
-            GPC_MR_626,
+        lambda: ConstrainedPredictive(
+            gpc_mr.qp_form(GPC_MR_626),
             TS_626,
             Limits.of(2, u_min=0.0, u_max=1.0, du_max=0.25, y_min=-50.0, y_max=50.0),
         ),
@@ -255,7 +259,9 @@ CASES = [
     ),
     Case(
         "gpc-qp-chamber-P22",
-        lambda: gpc_mr.GpcMrQp(GPC_P22, TS, Limits.of(1, u_min=0.0, u_max=1.0, du_max=0.5)),
+        lambda: ConstrainedPredictive(
+            gpc_mr.qp_form(GPC_P22), TS, Limits.of(1, u_min=0.0, u_max=1.0, du_max=0.5)
+        ),
         P22,
         (0.0,),
         (1.0,),
@@ -280,8 +286,8 @@ CASES = [
     ),
     Case(
         "gpc-dtc-qp-chamber-5.39",
-        lambda: gpc_dtc.GpcDtcQp(
-            GPC_DTC_538,
+        lambda: ConstrainedPredictive(
+            gpc_dtc.qp_form(GPC_DTC_538),
             TS,
             Limits.of(2, n=2, u_min=0.0, u_max=1.0, du_max=0.25, y_min=-50.0, y_max=[50.0, 60.0]),
         ),
@@ -293,7 +299,9 @@ CASES = [
     ),
     Case(
         "gpc-dtc-qp-example-3",
-        lambda: gpc_dtc.GpcDtcQp(GPC_DTC_EX3, TS, Limits.of(1, u_min=-1.0, u_max=1.0)),
+        lambda: ConstrainedPredictive(
+            gpc_dtc.qp_form(GPC_DTC_EX3), TS, Limits.of(1, u_min=-1.0, u_max=1.0)
+        ),
         EXAMPLE_3,
         (-1.0,),
         (1.0,),
@@ -371,6 +379,31 @@ def test_implements_the_protocol(case: Case) -> None:
     u = ctrl.step(np.array(case.y0), np.array(case.y0), np.zeros(case.m))
     assert isinstance(u, np.ndarray) and u.shape == (case.m,) and u.dtype == float
     requested(ctrl.snapshot(), case.m)
+
+
+def test_declared_request_and_prediction_match_the_snapshot(case: Case) -> None:
+    ctrl = fresh(case)
+    for r, y, ua in random_inputs(case, 3, 20):
+        ctrl.step(r, y, ua)
+        snap = ctrl.snapshot()
+        np.testing.assert_array_equal(ctrl.requested(), requested(snap, case.m))
+        pred = ctrl.prediction()
+        if pred is not None:
+            assert pred.shape == (len(case.y0),)
+
+
+def test_scalar_step_is_step(case: Case) -> None:
+    """``step1``, where a controller offers it (one input, one output), is ``step``."""
+    if case.m != 1 or len(case.y0) != 1 or scalar_step(case.make()) is None:
+        pytest.skip("no scalar fast path")
+    a, b = fresh(case), fresh(case)
+    step1 = scalar_step(b)
+    assert step1 is not None
+    for r, y, ua in random_inputs(case, 4, 50):
+        ua_f = float(np.clip(ua[0], case.u_min[0], case.u_max[0]))
+        out = a.step(r, y, np.array([ua_f]))
+        assert out[0] == step1(float(r[0]), float(y[0]), ua_f)
+        np.testing.assert_array_equal(a.requested(), b.requested())
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -513,6 +546,12 @@ class ToldItsOwnRequest:
 
     def snapshot(self) -> Mapping[str, float]:
         return self.inner.snapshot()
+
+    def requested(self) -> Array:
+        return self.inner.requested()
+
+    def prediction(self) -> Array | None:
+        return self.inner.prediction()
 
 
 @pytest.mark.parametrize("side", ["max", "min"])

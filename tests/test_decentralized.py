@@ -60,7 +60,7 @@ def two_sdtcs(pairing: list[int] | None = None) -> Decentralized:
 def run(
     ctrl: Decentralized, model: lti.DiscreteModel, r: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The loop of CONTRACT.md §3 from rest, inputs clamped to 0..1."""
+    """The loop of docs/contract.md §3 from rest, inputs clamped to 0..1."""
     plant = DelayedLinearPlant(model)
     ctrl.reset(np.zeros(2), np.zeros(2))
     u_prev = np.zeros(2)
@@ -131,6 +131,12 @@ class Recorder:
     def snapshot(self) -> Mapping[str, float]:
         base = {"x": self.value}
         return {"u_c": self.value + 100.0, **base} if self.report_request else base
+
+    def requested(self) -> np.ndarray:
+        return np.array([self.value + 100.0 if self.report_request else self.value])
+
+    def prediction(self) -> np.ndarray | None:
+        return None
 
 
 class FastRecorder(Recorder):

@@ -1,7 +1,7 @@
 """Fault injection: every fault path ends with the actuators off and a recorded reason.
 
 Each test drives a real ``Loop`` (on a VirtualClock unless it is marked realtime) into one
-fault and checks, as STYLE.md asks of every fault path:
+fault and checks, as docs/architecture.md asks of every fault path:
 
 - the outputs are at their safe value *on the driver or the device itself* (the
   EmulatedDriver's held input, the fake USB-6009's AO volts and DO levels, the emulated
@@ -96,6 +96,12 @@ class Hold:
 
     def snapshot(self) -> Mapping[str, float]:
         return {}
+
+    def requested(self) -> Vec:
+        return self.u.copy()
+
+    def prediction(self) -> Vec | None:
+        return None
 
 
 class Faulty:

@@ -22,7 +22,7 @@ is stated beside the model it concerns:
   a window (N_1 = d_1 = max_j d_1j) in which an input moves it if d_11 < d_12, so they are
   read as 1 min and 5 min. Tuning p = (0, 15), λ = 40, β = 0. The disturbance model P_q
   is illegible; input steps are used instead.
-- The chamber, (5.38)-(5.39): as printed (NOTES.md); tuning p = (6, 10), λ = 0,
+- The chamber, (5.38)-(5.39): as printed (docs/thesis-notes.md); tuning p = (6, 10), λ = 0,
   β = (0.90, 0.90). The kept poles are not printed; the contract's default
   (keep_pole_radius = 1.0: every stable model pole) is used.
 """
@@ -38,8 +38,9 @@ import numpy as np
 import pytest
 import scipy.signal as sig
 
-from controllers import carima, gpc, gpc_dtc, poly
+from controllers import analysis, carima, gpc, gpc_dtc, poly
 from controllers.base import Controller
+from controllers.predictive import ConstrainedPredictive
 from controllers.qp import Limits, QpStatus
 from sim_plant import lti
 from sim_plant.plant import DelayedLinearPlant
@@ -283,7 +284,7 @@ def run(
     hi: float = np.inf,
     noise: Array | None = None,
 ) -> tuple[Array, Array]:
-    """The closed loop of CONTRACT.md §3 from rest: r (K, n), q (K, m)."""
+    """The closed loop of docs/contract.md §3 from rest: r (K, n), q (K, m)."""
     plant = DelayedLinearPlant(model)
     ctrl.reset(np.zeros(model.n_outputs), np.zeros(model.n_inputs))
     u = np.zeros(model.n_inputs)
@@ -392,7 +393,7 @@ def test_setpoint_response_is_the_delay_free_one_delayed(base: lti.DiscreteModel
     y_fast, _ = run(gpc_dtc.GpcDtc(d_fast, TS), fast, r, np.zeros((k_end, base.n_inputs)))
     np.testing.assert_allclose(y_slow[shift:], y_fast[:-shift], rtol=0, atol=1e-9)
     # The same in the transfer functions: same denominator, numerator shifted by d.
-    h_slow, h_fast = d_slow.h_r(), d_fast.h_r()
+    h_slow, h_fast = analysis.h_r(d_slow), analysis.h_r(d_fast)
     np.testing.assert_allclose(h_slow.den[0][0], h_fast.den[0][0], atol=1e-9)
     for i in range(n):
         for j in range(base.n_inputs):
@@ -407,13 +408,13 @@ def test_the_equivalent_dtc_is_the_loop() -> None:
     # (5.24): Y = H_r K_r R + [I - H_r V] P Q, with H_r (5.25) and V (5.26) as transfer
     # functions: the filtered signals equal the simulated loop.
     d = design(CHAMBER, **CHAMBER_TUNING)
-    h_r, v = d.h_r(), d.v()
+    h_r, v = analysis.h_r(d), analysis.v(d)
     k_end = 500
     r = steps(k_end, [(3, 0, 1.0), (150, 1, -0.5)], 2)
     q = steps(k_end, [(250, 0, 0.1), (330, 1, -0.05)], 2)
     y, _ = run(gpc_dtc.GpcDtc(d, TS), CHAMBER, r, q)
 
-    def apply(tf: gpc_dtc.TfMatrix, x: Array) -> Array:
+    def apply(tf: analysis.TfMatrix, x: Array) -> Array:
         rows, cols = tf.shape
         return np.array(
             [
@@ -455,7 +456,7 @@ def test_h_r_and_v_are_the_matrix_formulas(
     # state space; the rest are exact to 1e-9.
     d = design(model, **tune)
     n, m = model.n_outputs, model.n_inputs
-    h_r, v = d.h_r(), d.v()
+    h_r, v = analysis.h_r(d), analysis.v(d)
     mdl = d.model
     eye = np.eye(mdl.nx)
     # On and outside the unit circle (|z^-1| <= 1, where a polynomial in z^-1 is evaluated
@@ -494,7 +495,7 @@ def test_example_1_unstable_plant() -> None:
     # 0 and an input step of -0.1 at 50 s are followed without steady-state error, and so
     # with the plant's gain 10 % lower and its delay 5 % longer (5.4, Fig. 42).
     d = design(EX1, **EX1_TUNING)
-    assert np.max(np.abs(d.closed_loop_poles())) < 1.0
+    assert np.max(np.abs(analysis.closed_loop_poles(d))) < 1.0
     # "The overall controller order of the GPC-DTC is equal to d + 2": the observer's
     # d + 1 states and the last applied input.
     assert d.model.nx + 1 == EX1.element().delay + 2
@@ -523,7 +524,7 @@ def test_example_2_shell_column() -> None:
     # set-point steps on each output (the thesis's both at 0 here staggered) and steps on
     # each input, the first the thesis's +0.1 on u1.
     d = design(SHELL, **SHELL_TUNING)
-    assert np.max(np.abs(d.closed_loop_poles())) < 1.0
+    assert np.max(np.abs(analysis.closed_loop_poles(d))) < 1.0
     k_end = 3000
     r = steps(k_end, [(0, 0, 1.0), (500, 1, 1.0)], 2)
     q = steps(k_end, [(1000, 0, 0.1), (1600, 1, -0.1), (2200, 2, 0.1)], 3)
@@ -538,7 +539,7 @@ def test_example_3_integrating_evaporator() -> None:
     # (5.36)-(5.37) as read in the module docstring, p = (0, 15), λ = 40, β = 0.
     d = design(EVAPORATOR, **EVAPORATOR_TUNING)
     assert d.n_i == (25, 40)
-    assert np.max(np.abs(d.closed_loop_poles())) < 1.0
+    assert np.max(np.abs(analysis.closed_loop_poles(d))) < 1.0
     k_end = 2000
     r = steps(k_end, [(0, 0, 1.0), (300, 1, 1.0)], 2)
     q = steps(k_end, [(600, 0, 0.05), (1100, 1, 0.05)], 2)
@@ -554,7 +555,7 @@ def test_the_thermal_chamber() -> None:
     # pole 0.9946 (36.7 min) sets the temperature's load-rejection time: hence 300 min
     # between events.
     d = design(CHAMBER, **CHAMBER_TUNING)
-    assert np.max(np.abs(d.closed_loop_poles())) < 1.0
+    assert np.max(np.abs(analysis.closed_loop_poles(d))) < 1.0
     k_end = 7500
     r = steps(k_end, [(10, 0, 5.0), (1500, 1, 3.0)], 2)
     q = steps(k_end, [(3000, 0, -0.05), (4500, 1, -0.05)], 2)
@@ -586,6 +587,12 @@ class ToldItsOwnRequest:
 
     def snapshot(self) -> dict[str, float]:
         return dict(self.inner.snapshot())
+
+    def requested(self) -> Array:
+        return self.inner.requested()
+
+    def prediction(self) -> Array | None:
+        return self.inner.prediction()
 
 
 def test_saturation_aware_law_overshoots_less_than_a_naive_one() -> None:
@@ -645,7 +652,7 @@ def test_prediction_in_the_snapshot() -> None:
 def test_design_as_dict() -> None:
     # `chamber design --json`: the gains of (5.11) and H_r, V as polynomials (ascending
     # z^-1), shapes n x m and m x n.
-    out = json.loads(json.dumps(design(CHAMBER, **CHAMBER_TUNING).as_dict()))
+    out = json.loads(json.dumps(analysis.design_dict(design(CHAMBER, **CHAMBER_TUNING))))
     assert out["type"] == "gpc-dtc"
     assert np.array(out["kr"]).shape == (2, 2)
     assert np.array(out["ke"]).shape == (2, 2)
@@ -654,7 +661,7 @@ def test_design_as_dict() -> None:
     for key, shape in (("h_r", (2, 2)), ("v", (2, 2))):
         assert len(out[key]["num"]) == shape[0] and len(out[key]["num"][0]) == shape[1]
         assert all(row[0] == 1.0 for rows in out[key]["den"] for row in rows)
-    kr, kf, ke = gpc_dtc.gains(design(SHELL, **SHELL_TUNING))
+    kr, kf, ke = analysis.gains(design(SHELL, **SHELL_TUNING))
     assert kr.shape == (3, 2) and ke.shape == (3, 2) and kf.shape[0] == 3
 
 
@@ -675,8 +682,8 @@ def test_rejects_what_it_cannot_control() -> None:
 # ------------------------------------------------- constrained form (§6.4.5 on (5.7))
 
 
-def _qp(d: gpc_dtc.GpcDtcDesign, **limits: Any) -> gpc_dtc.GpcDtcQp:
-    return gpc_dtc.GpcDtcQp(d, TS, Limits.of(d.m, n=d.n, **limits))
+def _qp(d: gpc_dtc.GpcDtcDesign, **limits: Any) -> ConstrainedPredictive:
+    return ConstrainedPredictive(gpc_dtc.qp_form(d), TS, Limits.of(d.m, n=d.n, **limits))
 
 
 def _chamber_steps(k_end: int) -> Array:
@@ -828,7 +835,7 @@ def test_a_contradiction_falls_back_and_a_nan_gives_no_nan() -> None:
 def test_the_constrained_form_checks_its_limits() -> None:
     d = design(CHAMBER, **CHAMBER_TUNING)
     with pytest.raises(ValueError, match="2 inputs and 1 outputs"):
-        gpc_dtc.GpcDtcQp(d, TS, Limits.of(2, u_max=1.0))
+        ConstrainedPredictive(gpc_dtc.qp_form(d), TS, Limits.of(2, u_max=1.0))
     with pytest.raises(ValueError, match="one per output"):
         Limits.of(2, n=2, y_max=[1.0, 2.0, 3.0])
     keys = set(_qp(d, u_max=1.0).snapshot())

@@ -17,6 +17,7 @@ import pytest
 
 from controllers import gpc_mr
 from controllers.base import Controller
+from controllers.predictive import ConstrainedPredictive
 from controllers.qp import Limits, QpStatus
 from sim_plant import lti
 from sim_plant.plant import DelayedLinearPlant
@@ -31,7 +32,7 @@ def assert_printed(value: float, printed: str) -> None:
     assert abs(value - float(printed)) <= 0.5 * 10.0**exp * (1 + 1e-9), (value, printed)
 
 
-# (6.26), read with d1 = 4 (thesis/NOTES.md: the exponent is illegible, 4 reproduces the
+# (6.26), read with d1 = 4 (docs/thesis-notes.md: the exponent is illegible, 4 reproduces the
 # prose): [0.1 z^-4/(z - 0.99), 0.5 z^-1/(z - 0.47)] = 0.1 z^-5/(1 - 0.99 z^-1) and
 # 0.5 z^-2/(1 - 0.47 z^-1). The model is discrete and §6.5.1 gives times in minutes (a
 # step at t = 1 min, a disturbance at t = 20 min): read as one sample a minute.
@@ -69,7 +70,7 @@ def run(
     u_max: float = np.inf,
     y0: float = 0.0,
 ) -> tuple[Array, Array]:
-    """CONTRACT.md §3's loop: y_k read, u_k = sat(controller), plant gets u_k + q_k."""
+    """docs/contract.md §3's loop: y_k read, u_k = sat(controller), plant gets u_k + q_k."""
     k_end = len(r)
     m = model.n_inputs
     q = np.zeros((k_end, m)) if q is None else q
@@ -319,8 +320,8 @@ def test_6_27_after_a_long_saturation_the_aware_law_overshoots_less_than_the_nai
 # ----------------------------------------------------------------- constrained (§6.4.5)
 
 
-def _qp(d: gpc_mr.PredictiveDesign, ts: float, **limits: Any) -> gpc_mr.GpcMrQp:
-    return gpc_mr.GpcMrQp(d, ts, Limits.of(d.m, **limits))
+def _qp(d: gpc_mr.PredictiveDesign, ts: float, **limits: Any) -> ConstrainedPredictive:
+    return ConstrainedPredictive(gpc_mr.qp_form(d), ts, Limits.of(d.m, **limits))
 
 
 def test_unconstrained_qp_is_the_law_6_25() -> None:
@@ -423,8 +424,8 @@ def test_warm_start_takes_fewer_iterations_for_the_same_moves() -> None:
     r = np.select([k < 300, k < 600, k < 900], [5.0, 1.0, 4.0], 2.0)
     runs = {}
     for warm in (True, False):
-        ctrl = gpc_mr.GpcMrQp(
-            MR_627,
+        ctrl = ConstrainedPredictive(
+            gpc_mr.qp_form(MR_627),
             TS,
             Limits.of(2, u_min=0.0, u_max=1.0, du_max=0.05, y_max=5.03),
             warm_start=warm,
@@ -447,7 +448,7 @@ def test_warm_start_takes_fewer_iterations_for_the_same_moves() -> None:
 
 
 def test_the_siso_gpc_qp_form_keeps_its_limits() -> None:
-    # The same QP layer on a single-input GPC (CONTRACT.md's gpc window d+1 .. d+N).
+    # The same QP layer on a single-input GPC (docs/contract.md's gpc window d+1 .. d+N).
     d = gpc_mr.design_gpc(ROW_627[0], 10, 3, lam=0.5)
     assert (d.first, d.last) == (HEATER.delay + 1, HEATER.delay + 10)
     model = lti.DiscreteModel(((HEATER,),), TS)

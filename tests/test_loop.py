@@ -15,12 +15,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chamber import app, service, simulate
+from chamber import app, service
+from chamber import simulation as simulate
 from chamber.cli import load_default
 from chamber.clock import ScaledClock, VirtualClock
 from chamber.config import ConfigError, LoopConfig, parse
 from chamber.console import TickPrinter, describe_model, poly_s
-from chamber.loop import Loop, State, Tick, requested_input
+from chamber.loop import Loop, State, Tick
 from chamber.ticklog import TickLog, columns
 from drivers.base import Driver, DriverClosedError, Reading
 from drivers.emulated import EmulatedDriver
@@ -162,6 +163,14 @@ class _SlowAt:
     def snapshot(self) -> Mapping[str, float]:
         snap: Mapping[str, float] = self.inner.snapshot()  # type: ignore[attr-defined]
         return snap
+
+    def requested(self) -> Vec:
+        req: Vec = self.inner.requested()  # type: ignore[attr-defined]
+        return req
+
+    def prediction(self) -> Vec | None:
+        pred: Vec | None = self.inner.prediction()  # type: ignore[attr-defined]
+        return pred
 
 
 def test_deadlines_are_absolute_and_late_ticks_are_skipped() -> None:
@@ -361,6 +370,7 @@ class _Fake:
         self.k = 0
         self.resets: list[tuple[Vec, Vec]] = []
         self.told: list[Vec] = []
+        self.last = np.zeros(1)
 
     def reset(self, y0: Vec, u0: Vec) -> None:
         self.resets.append((np.array(y0), np.array(u0)))
@@ -371,10 +381,17 @@ class _Fake:
         self.told.append(np.array(u_applied))
         u = self.u(self.k) if callable(self.u) else self.u
         self.k += 1
+        self.last = np.array([u])
         return np.array([u])
 
     def snapshot(self) -> Mapping[str, float]:
         return {}
+
+    def requested(self) -> Vec:
+        return self.last.copy()
+
+    def prediction(self) -> Vec | None:
+        return None
 
 
 def _spy_loop(
@@ -475,13 +492,6 @@ def test_bumpless_reset_on_the_first_reading() -> None:
     np.testing.assert_array_equal(fake.told[0], [0.0])
     # One read per tick: the first reading is tick 0's.
     assert spy.calls.count("read") == len(ticks) == 3
-
-
-def test_requested_input_prefers_the_snapshot() -> None:
-    np.testing.assert_array_equal(requested_input({"u_c": 3.0}, np.array([1.0])), [3.0])
-    snap = {"u_c_1": -1.0, "u_c_2": 2.0}
-    np.testing.assert_array_equal(requested_input(snap, np.array([0.0, 1.0])), [-1.0, 2.0])
-    np.testing.assert_array_equal(requested_input({}, np.array([0.4])), [0.4])
 
 
 # --------------------------------------------------------------------------- the driver

@@ -1,4 +1,4 @@
-"""The JSON payloads the service publishes (CONTRACT.md §5), built from the loop's records.
+"""The JSON payloads the service publishes (docs/contract.md §5), built from the loop's records.
 
 Every payload is a JSON object with a ``schema`` field naming its kind and version. A
 telemetry sample carries at least t, r, y, u (applied), u_req, mode and alarms, with one
@@ -51,10 +51,7 @@ class Meta:
 
 def telemetry(tick: Tick, meta: Meta, wall_time: float | None = None) -> dict[str, Any]:
     internals = {k: _num(v) for k, v in tick.internals.items()}
-    pred = [
-        internals.get(f"y_pred_{i + 1}", internals.get("y_pred") if i == 0 else None)
-        for i in range(len(meta.channels))
-    ]
+    pred = _vec(tick.y_pred)  # the controller's prediction() (the snapshot is internals)
     return {
         "schema": TELEMETRY_SCHEMA,
         "id": meta.chamber_id,
@@ -65,7 +62,7 @@ def telemetry(tick: Tick, meta: Meta, wall_time: float | None = None) -> dict[st
         "r": _vec(tick.r),
         "y": _vec(tick.y),
         "y_true": _vec(tick.y_true),
-        "y_pred": pred if any(p is not None for p in pred) else None,
+        "y_pred": pred if pred is not None and any(p is not None for p in pred) else None,
         "u": _vec(tick.u_applied),
         "u_req": _vec(tick.u_req),
         "saturated": [bool(s) for s in np.asarray(tick.saturated).reshape(-1)],
