@@ -22,9 +22,10 @@ from chamber.config import (
     ModelSection,
 )
 from chamber.safety import HeaterCheck, SafetyLimits
-from controllers import carima, gpc, gpc_dtc, gpc_mr, pid, sdtc
+from controllers import analysis, carima, gpc, gpc_dtc, gpc_mr, pid, sdtc
 from controllers.base import Controller
 from controllers.decentralized import Decentralized
+from controllers.predictive import ConstrainedPredictive
 from controllers.qp import Limits
 from sim_plant import lti
 from sim_plant.plant import DelayedLinearPlant, MeasurementNoise
@@ -164,17 +165,41 @@ def build_controller(
     the message.
     """
     m = model.n_inputs
-    u_min = _limits(section.u_min, m, -math.inf, "controller.u_min", source)
-    u_max = _limits(section.u_max, m, math.inf, "controller.u_max", source)
+    u_min = _limits(section.u_min, m, -math.inf, f"{key}.u_min", source)
+    u_max = _limits(section.u_max, m, math.inf, f"{key}.u_max", source)
     if np.any(u_min >= u_max):
-        raise ConfigError(source, "controller.u_min", "must be below u_max for every input")
+        raise ConfigError(source, f"{key}.u_min", "must be below u_max for every input")
     check_design_size(section, model, limits.memory_mb, source, key, delay_key)
     factory = _FACTORIES[section.type]
     try:
-        ctrl, info = factory(section, model, ts, u_min, u_max)
+        # A model with absurd coefficients overflows inside a design; the result is
+        # checked below, so the floating-point warnings would only repeat it.
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            ctrl, info = factory(section, model, ts, u_min, u_max)
     except ValueError as exc:
-        raise ConfigError(source, "controller", str(exc)) from None
+        raise ConfigError(source, key, str(exc)) from None
+    if not _all_finite(info):
+        raise ConfigError(
+            source,
+            key,
+            "the design is not finite (it overflowed): check the model's coefficients "
+            "and the tuning",
+        )
     return ctrl, info, u_min, u_max
+
+
+def _all_finite(x: Any) -> bool:
+    """Every number in a design's description (nested dicts and lists) is finite; limits
+    that are absent are None, never an infinity, in ``design --json``."""
+    if isinstance(x, dict):
+        return all(_all_finite(v) for v in x.values())
+    if isinstance(x, list | tuple):
+        return all(_all_finite(v) for v in x)
+    if isinstance(x, np.ndarray):
+        return bool(np.all(np.isfinite(x))) if x.dtype.kind in "fc" else True
+    if isinstance(x, float | np.floating):
+        return math.isfinite(float(x))
+    return True
 
 
 def _require_siso(model: lti.DiscreteModel, kind: str, instead: str) -> None:
@@ -266,7 +291,7 @@ def _make_gpc(
     if limits is not None:
         qd = gpc_mr.design_gpc((g.num, g.den, g.delay), s.horizon, nu, lam=lam)
         info = dict(qd.as_dict(), type="gpc", constrained=True, constraints=_described(limits))
-        return gpc_mr.GpcMrQp(qd, ts, limits), info
+        return ConstrainedPredictive(gpc_mr.qp_form(qd), ts, limits), info
     d = gpc.design(g.num, g.den, g.delay, horizon=s.horizon, control_horizon=nu, lam=lam)
     return gpc.Gpc(d, ts, float(u_min[0]), float(u_max[0])), dict(d.as_dict(), constrained=False)
 
@@ -289,15 +314,15 @@ def _make_gpc_dtc(
     )
     limits = _qp_limits(s, model, u_min, u_max)
     if limits is None:
-        return gpc_dtc.GpcDtc(d, ts, u_min, u_max), dict(d.as_dict(), constrained=False)
-    info = dict(d.as_dict(), constrained=True, constraints=_described(limits))
-    return gpc_dtc.GpcDtcQp(d, ts, limits), info
+        return gpc_dtc.GpcDtc(d, ts, u_min, u_max), dict(analysis.design_dict(d), constrained=False)
+    info = dict(analysis.design_dict(d), constrained=True, constraints=_described(limits))
+    return ConstrainedPredictive(gpc_dtc.qp_form(d), ts, limits), info
 
 
 def _qp_limits(
     s: ControllerSection, model: lti.DiscreteModel, u_min: Array, u_max: Array
 ) -> Limits | None:
-    """The constrained form's limits, or None when no limit is given (CONTRACT.md §2:
+    """The constrained form's limits, or None when no limit is given (docs/contract.md §2:
     any of u_min, u_max, du_max, y_min, y_max turns the QP on)."""
     if all(v is None for v in (s.u_min, s.u_max, s.du_max, s.y_min, s.y_max)):
         return None
@@ -355,10 +380,10 @@ def _make_gpc_mr(
     info = d.as_dict()
     limits = _qp_limits(s, model, u_min, u_max)
     if limits is None:
-        # CONTRACT.md §2: no limits, the saturation-aware unconstrained law (6.25).
+        # docs/contract.md §2: no limits, the saturation-aware unconstrained law (6.25).
         return gpc_mr.GpcMr(d, ts, u_min, u_max), dict(info, constrained=False)
     info.update(constrained=True, constraints=_described(limits))
-    return gpc_mr.GpcMrQp(d, ts, limits), info
+    return ConstrainedPredictive(gpc_mr.qp_form(d), ts, limits), info
 
 
 # ------------------------------------------------------------------ design sizes
@@ -370,7 +395,7 @@ _MIB = 1 << 20
 #: interpreter step each), so a horizon of 10^6 that fits in memory (the QP forms are
 #: linear in it) would still take minutes; 10^5 samples is over two days at 2 s, far
 #: longer than any plant here settles.
-MAX_HORIZON = 100_000
+MAX_HORIZON = 10_000
 
 #: Estimates the memory of a design from the section and the sampled model: (bytes, the
 #: key within the section that drives it, or None when the model's dead time does).
@@ -444,7 +469,7 @@ def _driver(need: int, without_delay: int) -> tuple[int, str | None]:
 
 
 def _constrained(s: ControllerSection) -> bool:
-    """The QP form: any limit given (CONTRACT.md §2, as in ``_qp_limits``)."""
+    """The QP form: any limit given (docs/contract.md §2, as in ``_qp_limits``)."""
     return any(v is not None for v in (s.u_min, s.u_max, s.du_max, s.y_min, s.y_max))
 
 
@@ -668,9 +693,9 @@ def build_scenario(cfg: LoopConfig, built: Built, source: str) -> Scenario:
         noise = NoiseSpec(p, sc.noise.variance, sc.noise.start, sc.noise.seed)
     scenario = Scenario(sc.duration, sp, q, noise)
     # Its simulation must fit limits (ticks, memory_mb), whichever command builds it, so
-    # that check-config and run refuse what simulate would. (chamber.simulate builds on
+    # that check-config and run refuse what simulate would. (chamber.simulation builds on
     # this module, hence the import here.)
-    from chamber import simulate
+    from chamber import simulation as simulate
 
     simulate.check(built, scenario, cfg.limits, source, csv=True)
     return scenario

@@ -1,4 +1,4 @@
-"""The `chamber` command line (CONTRACT.md §4).
+"""The `chamber` command line (docs/contract.md §4).
 
 Exit status: 0 on success, 2 on bad input (one line on stderr naming the file, the key
 or the flag and the problem; nothing half-written), 1 on an unexpected failure, 130 on
@@ -18,13 +18,14 @@ import math
 import os
 import sys
 import traceback
+import warnings
 from collections.abc import Iterator, Sequence
 from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
 
-from chamber import app, crash, ids, inputs, outputs, simulate
-from chamber.config import ConfigError, LoopConfig, load, parse
+from chamber import api, crash, ids, inputs, outputs
+from chamber.config import ConfigError, LoopConfig, load, one_line, parse
 
 if TYPE_CHECKING:
     from chamber.dashboard import Output
@@ -47,12 +48,11 @@ def _emit(obj: Any) -> None:
 
 
 def cmd_design(args: argparse.Namespace) -> int:
-    cfg = _load(args.file)
-    built = app.build(cfg, args.file)
+    info = api.design(_load(args.file)).info
     if args.json:
-        _emit(built.design)
+        _emit(info)
     else:
-        for key, value in built.design.items():
+        for key, value in info.items():
             print(f"{key}: {value}")
     return 0
 
@@ -66,14 +66,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         own = outputs.starts_with(b"t,")
         target = outputs.target(args.csv, "--csv", force=args.force, own=own)
     cfg = _load(args.file)
-    built = app.build(cfg, args.file)
-    # build_scenario refuses a run over limits.ticks or limits.memory_mb (simulate.check).
-    scenario = app.build_scenario(cfg, built, args.file)
     if target is None:
-        out = simulate.stream(built, scenario)
+        out = api.simulate(cfg, keep=False).metrics
     else:
         with outputs.atomic(target, "w", encoding="utf-8", newline="") as fh:
-            out = simulate.stream(built, scenario, fh)
+            out = api.simulate(cfg, csv=fh, keep=False).metrics
     if args.json:
         _emit(out)
     else:
@@ -520,9 +517,54 @@ def _internal_error(exc: BaseException, command: str, argv: Sequence[str], debug
     return 1
 
 
+# Commands that run to an answer: their warnings are held until the end and dropped when
+# the input is refused (the one error line says what is wrong; a numerical library's
+# complaint about the same bad model would only repeat it). A service says them at once.
+_HOLD_WARNINGS = frozenset({"design", "simulate", "check-config"})
+
+
+class _Warnings:
+    """Library warnings as one line each (``chamber: warning: Category: message``)."""
+
+    def __init__(self) -> None:
+        self.hold = True
+        self.held: list[str] = []
+
+    def show(
+        self,
+        message: Warning | str,
+        category: type[Warning],
+        filename: str,
+        lineno: int,
+        file: Any = None,
+        line: str | None = None,
+    ) -> None:
+        text = f"chamber: warning: {category.__name__}: {one_line(str(message))}"
+        if self.hold:
+            if text not in self.held and len(self.held) < 20:
+                self.held.append(text)
+        else:
+            print(text, file=sys.stderr)
+
+    def flush(self) -> None:
+        for text in self.held:
+            print(text, file=sys.stderr)
+        self.held.clear()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one command; its exit status. The one place an exception becomes a status."""
     words = list(sys.argv[1:] if argv is None else argv)
+    said = _Warnings()
+    with warnings.catch_warnings():
+        warnings.showwarning = said.show
+        rc = _main(words, said)
+    if rc != 2:
+        said.flush()
+    return rc
+
+
+def _main(words: list[str], said: _Warnings) -> int:
     command, debug = "", DEBUG_FLAG in words
     try:
         try:
@@ -530,6 +572,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         except SystemExit as exc:  # a usage error (already one line) or --help
             return _exit_status(exc.code)
         command, debug = _command(args), bool(args.debug)
+        said.hold = command in _HOLD_WARNINGS
         rc: int = args.func(args)
         return rc
     except ConfigError as exc:

@@ -1,4 +1,4 @@
-"""`chamber cmd VERB VALUE --chamber ID`: one operator command over zenoh (CONTRACT.md §4).
+"""`chamber cmd VERB VALUE --chamber ID`: one operator command over zenoh (docs/contract.md §4).
 
 A short-lived session (client mode by default, multicast scouting off) connects to
 ``--connect`` (default ``tcp/127.0.0.1:7447``, the service's own listener; or a lab

@@ -1,4 +1,4 @@
-"""Loop configuration: TOML -> validated, frozen objects (CONTRACT.md §2).
+"""Loop configuration: TOML -> validated, frozen objects (docs/contract.md §2).
 
 Read once with tomllib, validated with pydantic; every error is a ConfigError whose text
 names the file, the key and the problem on one line. Nothing downstream sees raw TOML.
@@ -18,6 +18,7 @@ from pydantic import (
     BeforeValidator,
     ConfigDict,
     Field,
+    PrivateAttr,
     ValidationError,
     field_validator,
     model_validator,
@@ -86,6 +87,14 @@ class KeyedError(ValueError):
         super().__init__(problem)
 
 
+def one_line(text: str) -> str:
+    """``text`` with every control character escaped: a message that quotes a key or a
+    value from a file (a TOML key may hold a newline) stays one line."""
+    if text.isprintable():
+        return text
+    return "".join(ch if ch.isprintable() else repr(ch)[1:-1] for ch in text)
+
+
 class ConfigError(Exception):
     """A bad configuration: str() is the one-line message 'FILE: key: problem'."""
 
@@ -94,7 +103,7 @@ class ConfigError(Exception):
         self.key = key
         self.problem = problem
         where = f"{source}: {key}: " if key else f"{source}: "
-        super().__init__(where + problem)
+        super().__init__(one_line(where + problem))
 
 
 class _Strict(BaseModel):
@@ -244,8 +253,8 @@ def _per_output(p: int, got: int) -> str:
 
 
 def _check_poly(c: Any, key: str, zero_ok: bool = False) -> None:
-    if not isinstance(c, list) or not c:
-        raise KeyedError(key, "must be a non-empty list of coefficients")
+    if not isinstance(c, list) or not c or any(isinstance(x, list) for x in c):
+        raise KeyedError(key, "must be a non-empty list of coefficients (numbers)")
     if len(c) > MAX_ORDER + 1:
         raise KeyedError(key, f"{len(c)} coefficients; at most {MAX_ORDER + 1} are supported")
     if not zero_ok and not any(x != 0 for x in c):
@@ -306,7 +315,7 @@ class ControllerSection(_Strict):
     # Output i is controlled by input pairing[i] (1-based).
     pairing: list[Annotated[Index, Field(ge=1, le=MAX_CHANNELS)]] | None = None
     loops: list[ControllerSection] | None = None
-    # Predictive (CONTRACT.md §2): gpc (§2.2.2) and gpc-dtc (chapter 5)
+    # Predictive (docs/contract.md §2): gpc (§2.2.2) and gpc-dtc (chapter 5)
     horizon: Index | list[Index] | None = None  # gpc: N (after the delay); gpc-dtc: [p_1..p_n]
     control_horizon: Index | None = None  # Nu (default 1)
     lambda_: Num | list[Num] | None = Field(default=None, alias="lambda")  # gpc-dtc: or per input
@@ -371,7 +380,7 @@ class ControllerSection(_Strict):
                     f"not of {self.type!r}"
                 )
         own = {
-            # keep_poles is not listed: gpc-dtc takes it too (CONTRACT.md §2).
+            # keep_poles is not listed: gpc-dtc takes it too (docs/contract.md §2).
             "sdtc": ("closed_loop_poles", "f1", "f2", "filter_poles", "filter_complex"),
             "pid": ("kp", "ti", "td", "derivative_filter", "setpoint_weight"),
             "decentralized": ("pairing", "loops"),
@@ -433,7 +442,7 @@ CONTROLLER_TYPES = ("sdtc", "pid", "decentralized", "gpc", "gpc-dtc", "gpc-mr")
 
 
 def _check_gpc_mr(s: ControllerSection) -> None:
-    """gpc-mr keys (CONTRACT.md §2); the model's shape (1 x 2) is checked in build()."""
+    """gpc-mr keys (docs/contract.md §2); the model's shape (1 x 2) is checked in build()."""
     if not isinstance(s.horizon, int) or s.horizon < 1:
         raise ValueError("gpc-mr needs horizon = N >= 1 (predictions 1..N)")
     if s.control_horizon is None or not 1 <= s.control_horizon <= s.horizon:
@@ -452,7 +461,7 @@ def _values(v: float | list[float] | None) -> list[float]:
 
 
 def _check_qp_limits(s: ControllerSection, *, one_output: bool) -> None:
-    """du_max, y_min and y_max (CONTRACT.md §2); per-output counts of a MIMO model are
+    """du_max, y_min and y_max (docs/contract.md §2); per-output counts of a MIMO model are
     checked against the model in build()."""
     if any(not (x > 0) for x in _values(s.du_max)):
         raise ValueError("du_max must be positive (a change per sample)")
@@ -475,7 +484,8 @@ def _check_qp_limits(s: ControllerSection, *, one_output: bool) -> None:
 
 
 def _check_predictive(s: ControllerSection) -> None:
-    """gpc and gpc-dtc keys (CONTRACT.md §2); counts against the model are checked in build()."""
+    """gpc and gpc-dtc keys (docs/contract.md §2); counts against the model are checked in
+    build()."""
     if s.type == "gpc":
         if not isinstance(s.horizon, int):
             raise ValueError("gpc needs horizon = N (prediction steps after the delay)")
@@ -693,7 +703,7 @@ class AuthSection(_Strict):
 
 
 class TelemetrySection(_Strict):
-    """[telemetry]: zenoh publishing and MCAP logging (CONTRACT.md §5)."""
+    """[telemetry]: zenoh publishing and MCAP logging (docs/contract.md §5)."""
 
     zenoh: bool = True
     listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
@@ -709,7 +719,7 @@ class TelemetrySection(_Strict):
 class LimitsSection(_Strict):
     """[limits]: how large a design or a simulation may grow before it is refused.
 
-    Checked before anything is allocated (chamber.app, chamber.simulate), so that a typo
+    Checked before anything is allocated (chamber.app, chamber.simulation), so that a typo
     in a delay, a horizon or a duration is a one-line error rather than a process the
     kernel kills. Raise them for a case that is meant to be large.
     """
@@ -740,6 +750,8 @@ class LoopConfig(_Strict):
     safety: SafetySection = Field(default_factory=SafetySection)
     programs: dict[str, ProgramSection] = Field(default_factory=dict)
     telemetry: TelemetrySection = Field(default_factory=TelemetrySection)
+    # Where the file came from, named in errors found after load (set by ``parse``).
+    _source: str = PrivateAttr(default="<config>")
     limits: LimitsSection = Field(default_factory=LimitsSection)
 
     @model_validator(mode="after")
@@ -831,6 +843,10 @@ class LoopConfig(_Strict):
                     check(list(target), f"programs.{name}.segments[{i}].to")
 
     @property
+    def source(self) -> str:
+        return self._source
+
+    @property
     def true_plant(self) -> ModelSection:
         return self.plant if self.plant is not None else self.model
 
@@ -894,7 +910,9 @@ def parse(text: str, source: str) -> LoopConfig:
         raise ConfigError(source, "", f"arrays or tables nested deeper than {MAX_NESTING} levels")
     raw = read_toml(text, source)
     try:
-        return LoopConfig.model_validate(raw)
+        cfg = LoopConfig.model_validate(raw)
+        cfg._source = source
+        return cfg
     except ValidationError as exc:
         err = exc.errors()[0]
         msg = str(err["msg"]).removeprefix("Value error, ")

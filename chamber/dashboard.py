@@ -81,7 +81,7 @@ WALL_TIME = "wall_time"
 
 SECONDS_PER_UNIT = {"s": 1.0, "min": 60.0, "h": 3600.0}
 
-# In lifecycle order (STYLE.md: IDLE → MONITOR → RUN → SAFE; MANUAL beside RUN).
+# In lifecycle order (docs/architecture.md: IDLE → MONITOR → RUN → SAFE; MANUAL beside RUN).
 MODE_CODES = {"idle": 0, "monitor": 1, "run": 2, "manual": 3, "safe": 4}
 UNKNOWN_MODE = -1
 

@@ -1,4 +1,4 @@
-"""`chamber simulate`: the scenario as fast as the machine allows (CONTRACT.md §3).
+"""`chamber simulate`: the scenario as fast as the machine allows (docs/contract.md §3).
 
 At step k = 0..K (K = round(duration / Ts), t_k = k·Ts):
     ym_k = y_k + n_k                      noise from noise.start on
@@ -27,6 +27,7 @@ import numpy as np
 from chamber import outputs
 from chamber.app import Built, Scenario, format_bytes, make_plant
 from chamber.config import ConfigError, LimitsSection
+from controllers.base import scalar_step
 from sim_plant.plant import DelayedLinearPlant
 
 Array = np.ndarray
@@ -75,7 +76,7 @@ class Chunk:
 
 
 def ticks(duration: float, ts: float) -> int:
-    """K + 1 = round(duration / Ts) + 1 ticks (CONTRACT.md §3)."""
+    """K + 1 = round(duration / Ts) + 1 ticks (docs/contract.md §3)."""
     return round(duration / ts) + 1
 
 
@@ -170,7 +171,7 @@ def chunks(built: Built, scenario: Scenario, size: int = CHUNK) -> Iterator[Chun
     u_min, u_max = built.u_min, built.u_max
     u0 = np.clip(np.zeros(m), u_min, u_max)
     noise = scenario.make_noise()
-    step1 = getattr(ctrl, "step1", None)
+    step1 = scalar_step(ctrl)
     siso = p == 1 and m == 1 and step1 is not None
     lo, hi = float(u_min[0]), float(u_max[0])
     u_prev: Array = u0
@@ -277,7 +278,7 @@ def _run_siso(
 
 
 class Metrics:
-    """CONTRACT.md §4's metrics as running sums over the chunks of a run.
+    """docs/contract.md §4's metrics as running sums over the chunks of a run.
 
     ise, iae: Σ e²·Ts and Σ |e|·Ts per output (e = r - y); u_tv: Σ |Δu| over every input,
     the first difference of a chunk taken against the last row of the one before;

@@ -5,7 +5,7 @@ Every session this project opens goes through ``config_dict`` / ``open_session``
 - ``mode``: ``"peer"`` (the service's default), ``"client"`` (``chamber cmd``, dashboards
   behind a router) or ``"router"`` (``chamber router``). A client never listens: its
   ``listen`` endpoints are ignored.
-- ``listen`` / ``connect``: zenoh endpoints, e.g. ``tcp/127.0.0.1:7447`` (CONTRACT.md §5),
+- ``listen`` / ``connect``: zenoh endpoints, e.g. ``tcp/127.0.0.1:7447`` (docs/contract.md §5),
   checked by ``check_endpoint`` before zenoh sees them (zenoh itself takes any
   ``proto/text`` and only times out on it): ``tcp/``, ``udp/``, ``tls/``, ``quic/`` or
   ``ws/`` with ``HOST:PORT`` (a name, an IPv4 address or ``[IPv6]``; port 1..65535, 0 too

@@ -1,4 +1,4 @@
-"""The Driver protocol: what the loop needs from any plant, real or emulated (STYLE.md).
+"""The Driver protocol: what the loop needs from any plant, real or emulated (docs/architecture.md).
 
 A driver is told the time; it never reads a clock. ``read`` returns a timestamped
 measurement in engineering units; ``write`` clamps a request to the physical actuator

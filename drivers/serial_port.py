@@ -3,7 +3,7 @@
 The transport knows bytes, lines and deadlines; it knows nothing of TCLab commands or
 checksummed frames. A driver is built on a ``LineTransport`` and can therefore be tested
 byte by byte against ``ScriptedPort`` (a stand-in for ``serial.Serial``) with no hardware
-and no wall-clock waiting (STYLE.md: the transport is separate from the command set).
+and no wall-clock waiting (docs/architecture.md: the transport is separate from the command set).
 
 Lines. ``send_line`` writes the text, ASCII-encoded, followed by the write terminator
 (``\\r\\n`` by default) in a single ``write`` call. ``read_line`` returns the bytes of the

@@ -1,5 +1,6 @@
-"""Command-line options that name real devices, for the hardware tests (STYLE.md: hardware
-tests run only when an option names the device, and the suite never needs them).
+"""Command-line options that name real devices, for the hardware tests
+(docs/architecture.md: hardware tests run only when an option names the device, and the
+suite never needs them).
 
 A pytest plugin: register it from tests/conftest.py with
 

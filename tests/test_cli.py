@@ -1,4 +1,4 @@
-"""`chamber design --json` and `chamber simulate --json --csv` against CONTRACT.md §3-4."""
+"""`chamber design --json` and `chamber simulate --json --csv` against docs/contract.md §3-4."""
 
 from __future__ import annotations
 
@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 from numpy.polynomial import polynomial as P
 
-from chamber import app, cli, simulate
+from chamber import app, cli
+from chamber import simulation as simulate
 from chamber.config import parse
 from sim_plant import lti
 from sim_plant.plant import DelayedLinearPlant
@@ -137,7 +138,7 @@ def test_design_text_output(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
 def _metrics_from_csv(
     header: list[str], data: np.ndarray, ts: float, noise_start: float
 ) -> dict[str, Any]:
-    """CONTRACT.md §4's metrics recomputed from the CSV alone (SISO)."""
+    """docs/contract.md §4's metrics recomputed from the CSV alone (SISO)."""
     col = {name: data[:, i] for i, name in enumerate(header)}
     e = col["r"] - col["y"]
     window = col["t"] >= noise_start - 1e-9
@@ -258,6 +259,12 @@ def test_fast_siso_path_equals_array_path() -> None:
         def snapshot(self) -> dict[str, float]:
             return dict(self.inner.snapshot())
 
+        def requested(self) -> np.ndarray:
+            return self.inner.requested()
+
+        def prediction(self) -> np.ndarray | None:
+            return self.inner.prediction()
+
     slow_built = app.Built(
         ArrayOnly(built.controller),
         built.design,
@@ -300,6 +307,12 @@ class _HoldController:
 
     def snapshot(self) -> dict[str, float]:
         return {}
+
+    def requested(self) -> np.ndarray:
+        return self.u.copy()
+
+    def prediction(self) -> np.ndarray | None:
+        return None
 
 
 def test_mimo_csv_header_and_rows(tmp_path: Path) -> None:
@@ -344,7 +357,7 @@ def test_csv_header_shapes() -> None:
         return simulate.SimResult(0.5, t, z, z + 1, z + 2, np.ones((k, m)), np.zeros((k, m)), None)
 
     assert simulate.csv_header(synthetic(1, 1)) == ["t", "r", "y", "ym", "u"]
-    # A two-input, one-output loop: y_1, u_1, u_2 (CONTRACT.md §4).
+    # A two-input, one-output loop: y_1, u_1, u_2 (docs/contract.md §4).
     assert simulate.csv_header(synthetic(1, 2)) == ["t", "r_1", "y_1", "ym_1", "u_1", "u_2"]
     assert simulate.csv_header(synthetic(2, 1)) == [
         "t", "r_1", "r_2", "y_1", "y_2", "ym_1", "ym_2", "u_1"

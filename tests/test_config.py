@@ -1,6 +1,6 @@
 """Bad config files: exit 2, one line on stderr naming the file and the key, nothing else.
 
-CONTRACT.md §4: "on bad input a one-line error naming the file, the key and what is wrong,
+docs/contract.md §4: "on bad input a one-line error naming the file, the key and what is wrong,
 exit 2, and nothing half-written". Most cases call chamber.cli.main in-process; a few run
 the real console script.
 """

@@ -1,6 +1,6 @@
 """One Driver contract over every implementation: the two serial drivers, each against its
 emulated device over a real pty, the NI USB-6009 driver against its fake nidaqmx backend,
-and the in-process EmulatedDriver (STYLE.md: the real device and the emulator share one
+and the in-process EmulatedDriver (docs/architecture.md: the real device and the emulator share one
 interface and one parametrised test suite).
 
 Each rig reports the actuators as the device itself holds them (the emulated kit's heater

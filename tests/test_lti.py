@@ -43,7 +43,8 @@ def factor(g: lti.DiscreteTF) -> tuple[float, list[float], list[float], int]:
 
 
 # (5.38), minutes: the thesis OCR is garbled; this reading was reconstructed and checked
-# (NOTES.md). Output 1 humidity %RH, output 2 temperature °C; input 1 humidifier, 2 heater.
+# (docs/thesis-notes.md). Output 1 humidity %RH, output 2 temperature °C; input 1
+# humidifier, 2 heater.
 CHAMBER_538 = {
     (0, 0): ([10.6], [2.738, 1.0], 0.22),
     (0, 1): ([-7.099], [6.482, 1.0], 0.13),

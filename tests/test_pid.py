@@ -59,7 +59,7 @@ def closed_loop(
     y0: float = 0.0,
     u0: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """CONTRACT.md §3's loop: y_k read, u_k = sat(C(r_k, y_k, u_(k-1))), plant advanced."""
+    """docs/contract.md §3's loop: y_k read, u_k = sat(C(r_k, y_k, u_(k-1))), plant advanced."""
     plant = DelayedLinearPlant(lti.DiscreteModel(((g,),), TS), [y0])
     ctrl.reset(np.array([y0]), np.array([u0]))
     u_prev, ys, us = u0, [], []

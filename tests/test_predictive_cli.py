@@ -1,5 +1,5 @@
 """The predictive controllers from the command line: `design --json` and `simulate` on the
-example configs (CONTRACT.md §2, §4), the constrained form chosen by the limits."""
+example configs (docs/contract.md §2, §4), the constrained form chosen by the limits."""
 
 from __future__ import annotations
 
@@ -241,7 +241,7 @@ def _config(tmp: Path, kind: str, extra: str) -> Path:
 def test_every_predictive_type_runs_from_the_command_line(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], kind: str, constrained: bool
 ) -> None:
-    """CONTRACT.md §2: the limits choose the form; both track the last set-point with zero
+    """docs/contract.md §2: the limits choose the form; both track the last set-point with zero
     error after an input disturbance, and the constrained one keeps its limits. (The
     GPC-DTC keeps the chamber's 36.7 min pole in C: it rejects a load that slowly, hence
     the long runs.)"""

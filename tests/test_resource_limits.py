@@ -24,7 +24,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from chamber import app, cli, outputs, simulate
+from chamber import app, cli, outputs
+from chamber import simulation as simulate
 from chamber.config import ConfigError, parse
 from controllers import carima, gpc_mr
 from sim_plant.plant import MeasurementNoise
@@ -231,24 +232,24 @@ REFUSED: list[tuple[str, str, tuple[str, ...], tuple[str, ...]]] = [
         "gpc horizon 10^6",
         gpc(1_000_000),
         BOTH,
-        ("controller.horizon: 1000000 samples; a prediction horizon is at most 100000",),
+        ("controller.horizon: 1000000 samples; a prediction horizon is at most 10000",),
     ),
     # The QP form is linear in the horizon (600 MiB at 10^6) but steps through all of it.
     (
         "gpc QP horizon 10^6",
         gpc(1_000_000, extra="u_min = 0.0\nu_max = 1.0\n"),
         BOTH,
-        ("controller.horizon: 1000000 samples; a prediction horizon is at most 100000",),
-    ),
-    (
-        "gpc horizon 100000",
-        gpc(100_000),
-        BOTH,
-        ("controller.horizon: the design needs about", "GiB (limit 1 GiB, limits.memory_mb)"),
+        ("controller.horizon: 1000000 samples; a prediction horizon is at most 10000",),
     ),
     (
         "gpc horizon 20000",
         gpc(20_000),
+        BOTH,
+        ("controller.horizon: 20000 samples; a prediction horizon is at most 10000",),
+    ),
+    (
+        "gpc horizon 10000",
+        gpc(10_000),
         BOTH,
         ("controller.horizon: the design needs about", "GiB (limit 1 GiB, limits.memory_mb)"),
     ),
@@ -311,7 +312,7 @@ REFUSED: list[tuple[str, str, tuple[str, ...], tuple[str, ...]]] = [
     ),
     (
         "a decentralized loop",
-        mimo() + DECENTRALIZED.format(second="gpc", keys="horizon = 20000"),
+        mimo() + DECENTRALIZED.format(second="gpc", keys="horizon = 10000"),
         BOTH,
         ("controller.loops[1].horizon: the design needs about", "limits.memory_mb"),
     ),
@@ -357,7 +358,7 @@ def test_a_long_scenario_is_refused_alike_by_every_command(
 
 
 def test_an_alternate_controller_is_checked_too() -> None:
-    text = ex3() + '[controllers.big]\ntype = "gpc"\nhorizon = 20000\n'
+    text = ex3() + '[controllers.big]\ntype = "gpc"\nhorizon = 10000\n'
     cfg = parse(text, "x.toml")
     built = app.build(cfg, "x.toml")
     with pytest.raises(ConfigError) as exc:
@@ -703,6 +704,12 @@ def test_fast_siso_path_equals_array_path_in_chunks() -> None:
 
         def snapshot(self) -> dict[str, float]:
             return dict(self.inner.snapshot())
+
+        def requested(self) -> np.ndarray:
+            return self.inner.requested()
+
+        def prediction(self) -> np.ndarray | None:
+            return self.inner.prediction()
 
     slow_built = app.Built(
         ArrayOnly(built.controller),

@@ -15,7 +15,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from numpy.polynomial import polynomial as P
 
-from chamber import app, simulate
+from chamber import app
+from chamber import simulation as simulate
 from chamber.config import parse
 from controllers import poly, sdtc
 from controllers.base import Controller
@@ -150,7 +151,7 @@ def test_table1_example3_ise(
     m = res.metrics()
     assert m["stable"] is True
     assert m["ticks"] == 751
-    # Table 1 integrates a continuous-time simulation; Σ e² Ts at the samples (CONTRACT.md
+    # Table 1 integrates a continuous-time simulation; Σ e² Ts at the samples (docs/contract.md
     # §4) gives 7.351, 7.779, 8.929 and 9.785, 0.8-1.3 % above the table.
     assert m["ise"] == pytest.approx(ise_table1, rel=0.05)
 
@@ -601,7 +602,7 @@ def _closed_loop(
     q: np.ndarray | None = None,
     u_lim: tuple[float, float] = (-np.inf, np.inf),
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The loop of CONTRACT.md §3 on a nominal plant: y_k, u_k for k = 0..len(r)-1."""
+    """The loop of docs/contract.md §3 on a nominal plant: y_k, u_k for k = 0..len(r)-1."""
     plant = DelayedLinearPlant(lti.DiscreteModel(((g,),), ts))
     q = np.zeros_like(r) if q is None else q
     ys, us = np.empty(r.size), np.empty(r.size)

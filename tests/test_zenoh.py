@@ -1,4 +1,4 @@
-"""The zenoh sink and `chamber cmd` over real sessions on loopback (CONTRACT.md §4, §5).
+"""The zenoh sink and `chamber cmd` over real sessions on loopback (docs/contract.md §4, §5).
 
 Every session listens on a free 127.0.0.1 port with multicast scouting off; the service's
 default, tcp/127.0.0.1:7447, is never assumed to be free here.

@@ -1,5 +1,5 @@
 """The zenoh sink: the chamber's telemetry, status, config and events on zenoh, and its
-operator commands as queryables (CONTRACT.md §5).
+operator commands as queryables (docs/contract.md §5).
 
 Key expressions, for a chamber ``<id>``:
 

@@ -1,0 +1,155 @@
+"""The Python face of the project: what the command line does, as functions.
+
+    import chamber
+
+    cfg = chamber.load("deploy/emulated.toml")      # validated once (docs/contract.md §2)
+    d = chamber.design(cfg)                          # the designed controller
+    d.info["kr"]                                     # what `chamber design --json` prints
+    res = chamber.simulate(cfg)                      # the scenario (docs/contract.md §3)
+    res.metrics["ise"], res.t, res.y, res.u          # what `chamber simulate --json` prints
+    svc = chamber.build_service(cfg)                 # the loop `chamber run` would run
+    svc.loop.run(10.0)                               # ... here on a virtual clock
+
+Every function takes a loaded config or a path; errors are the command line's one-line
+``ConfigError`` (``str(exc)`` names the file, the key and the problem). The command line
+is a thin layer over these functions.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from chamber import app
+from chamber import simulation as _sim
+from chamber.clock import Clock, VirtualClock
+from chamber.config import LoopConfig
+from chamber.config import load as _load
+from chamber.config import parse as _parse
+
+ConfigLike = LoopConfig | str | Path
+
+
+@dataclass(frozen=True)
+class Loaded:
+    """A validated config and where it came from (named in every error)."""
+
+    config: LoopConfig
+    source: str
+
+
+def load(path: str | Path) -> LoopConfig:
+    """The file's config, validated (one-line ``ConfigError`` otherwise)."""
+    return _load(path)
+
+
+def loads(text: str, source: str = "<text>") -> LoopConfig:
+    """A config from TOML text; ``source`` names it in errors."""
+    return _parse(text, source)
+
+
+def _resolve(config: ConfigLike) -> Loaded:
+    if isinstance(config, LoopConfig):
+        return Loaded(config, config.source)
+    return Loaded(_load(config), str(config))
+
+
+@dataclass(frozen=True)
+class Design:
+    """A designed loop: the controller object, the sampled models and the design's numbers
+    (``info``, exactly what `chamber design --json` prints)."""
+
+    built: app.Built
+
+    @property
+    def info(self) -> dict[str, Any]:
+        return self.built.design
+
+    @property
+    def controller(self) -> Any:
+        return self.built.controller
+
+    @property
+    def model(self) -> Any:
+        return self.built.model
+
+
+def design(config: ConfigLike) -> Design:
+    """The file's controller designed on its ``[model]`` (`chamber design`)."""
+    src = _resolve(config)
+    return Design(app.build(src.config, src.source))
+
+
+@dataclass(frozen=True)
+class Result:
+    """A simulated scenario: the metrics of `chamber simulate --json` and, unless the run
+    was streamed, every tick's arrays (rows k = 0..K; columns per channel)."""
+
+    metrics: dict[str, Any]
+    data: _sim.SimResult | None = field(default=None, repr=False)
+
+    def _need(self) -> _sim.SimResult:
+        if self.data is None:
+            raise ValueError("this run was streamed: its ticks were not kept")
+        return self.data
+
+    @property
+    def t(self) -> np.ndarray:
+        return self._need().t
+
+    @property
+    def r(self) -> np.ndarray:
+        return self._need().r
+
+    @property
+    def y(self) -> np.ndarray:
+        return self._need().y
+
+    @property
+    def ym(self) -> np.ndarray:
+        return self._need().ym
+
+    @property
+    def u(self) -> np.ndarray:
+        return self._need().u
+
+
+def simulate(config: ConfigLike, *, csv: IO[str] | None = None, keep: bool = True) -> Result:
+    """The file's scenario as fast as the machine allows (`chamber simulate`).
+
+    ``keep``: hold every tick's arrays in the result (bounded by ``[limits]``); without it
+    the run is streamed chunk by chunk and only the metrics are kept. ``csv``: an open text
+    file that receives the CSV rows as they are made (docs/contract.md §4).
+    """
+    src = _resolve(config)
+    built = app.build(src.config, src.source)
+    # build_scenario refuses a run over limits.ticks or limits.memory_mb.
+    scenario = app.build_scenario(src.config, built, src.source)
+    if not keep:
+        return Result(_sim.stream(built, scenario, csv))
+    res = _sim.run(built, scenario)
+    if csv is not None:
+        csv.write(",".join(_sim.csv_header(res)) + "\n")
+        _sim.write_rows(csv, res.t, res.r, res.y, res.ym, res.u)
+    return Result(res.metrics(), res)
+
+
+def build_service(config: ConfigLike, *, clock: Clock | None = None, **kwargs: Any) -> Any:
+    """The loop `chamber run` would run, composed but not started: ``.loop``, ``.driver``,
+    ``.built`` (chamber.service.Composed). On a virtual clock unless one is given; more
+    keywords go to ``chamber.service.compose`` (``on_tick``, ``stop``, ...)."""
+    from chamber import service
+
+    src = _resolve(config)
+    # Exactly `run`'s checks (chamber.service.check), which compose the loop they check.
+    checked = service.check(
+        src.config, src.source, argparse.Namespace(), clock=clock or VirtualClock(), **kwargs
+    )
+    return checked.comp
+
+
+__all__ = ["Design", "Result", "build_service", "design", "load", "loads", "simulate"]
