@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-from test_usb6009 import FakeBackend
+from fake_daq import FakeBackend
 
 from drivers.base import Driver, DriverClosedError
 from drivers.calibration import Lm35

@@ -32,8 +32,8 @@ from typing import Any, ClassVar
 
 import pytest
 import serial
+from fake_daq import FakeBackend
 from nidaqmx.errors import DaqError, DaqNotFoundError
-from test_usb6009 import FakeBackend
 
 import drivers.usb6009
 from chamber import cli, service, zenoh_session

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_operation import _cfg, _loop
+from service_loop import composed_loop as _loop
+from service_loop import deploy_config as _cfg
 
 from chamber.clock import ScaledClock, VirtualClock
 from chamber.config import load
