@@ -154,20 +154,6 @@ def options(
     return RunOptions(speed, duration, duration_from, chamber_id, log_dir, flag)
 
 
-def make_driver(
-    cfg: LoopConfig,
-    built: app.Built,
-    parts: app.ServiceParts,
-    scenario: app.Scenario | None,
-    source: str,
-) -> Driver:
-    """The file's [driver]: the emulated chamber, or a real device (chamber.hardware, the
-    one driver factory)."""
-    from chamber import hardware
-
-    return hardware.make_driver(cfg, built, parts, scenario, source)
-
-
 def build_programs(cfg: LoopConfig, n: int, source: str) -> dict[str, Callable[[], ProgramRunner]]:
     out: dict[str, Callable[[], ProgramRunner]] = {}
     for name, section in cfg.programs.items():
@@ -402,7 +388,9 @@ def compose(
     start_alarm = decision.alarm
     if decision.mode == "safe" and start_alarm is None:
         start_alarm = "the service restarted while SAFE; reset the alarm to resume"
-    device = make_driver(cfg, built, parts, scenario, source)
+    from chamber import hardware  # the one driver factory; real drivers load lazily
+
+    device = hardware.make_driver(cfg, built, parts, scenario, source)
     driver = device if wrap_driver is None else wrap_driver(device)
     loop = Loop(
         driver=driver,
@@ -747,7 +735,6 @@ __all__ = [
     "check",
     "check_config",
     "make_clock",
-    "make_driver",
     "options",
     "run",
 ]

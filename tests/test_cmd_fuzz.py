@@ -23,7 +23,7 @@ import zenoh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from chamber import app, service, zenoh_session
+from chamber import app, hardware, service, zenoh_session
 from chamber.clock import StopSignal, VirtualClock
 from chamber.config import load
 from chamber.loop import Loop, Tick
@@ -72,7 +72,7 @@ def _loop() -> Iterator[Running]:
     ticks: list[Tick] = []
     stop = threading.Event()
     loop = Loop(
-        driver=service.make_driver(cfg, built, parts, scenario, src),
+        driver=hardware.make_driver(cfg, built, parts, scenario, src),
         controller=built.controller,
         clock=clock,
         ts=cfg.sample_time,

@@ -28,7 +28,7 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from chamber import app, cli, dashboard, service
+from chamber import app, cli, dashboard, hardware, service
 from chamber.clock import VirtualClock
 from chamber.config import LoopConfig, load
 from chamber.dashboard import MODE_CODES, PLANT_TIME, TICK, WALL_TIME, Dashboard, Output, Viewer
@@ -119,7 +119,7 @@ def run() -> Run:
         events.append((kind, dict(data)))
 
     loop = Loop(
-        driver=service.make_driver(cfg, built, parts, scenario, src),
+        driver=hardware.make_driver(cfg, built, parts, scenario, src),
         controller=built.controller,
         clock=VirtualClock(),
         ts=cfg.sample_time,

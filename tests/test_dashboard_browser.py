@@ -32,7 +32,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from chamber import app, dashboard, service
+from chamber import app, dashboard, hardware
 from chamber.clock import VirtualClock
 from chamber.config import load
 from chamber.dashboard import DUTY_COLOURS, SIGNALS, Dashboard, Output, Viewer
@@ -65,7 +65,7 @@ def _payloads() -> list[dict[str, Any]]:
             holder[0].command("mode", "manual 0.5" if tick.k == 300 else "run")
 
     loop = Loop(
-        driver=service.make_driver(cfg, built, parts, scenario, src),
+        driver=hardware.make_driver(cfg, built, parts, scenario, src),
         controller=built.controller,
         clock=VirtualClock(),
         ts=cfg.sample_time,

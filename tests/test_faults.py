@@ -41,7 +41,7 @@ import pytest
 from nidaqmx.errors import DaqError, DaqNotFoundError, DaqReadError
 from proc_lines import ProcLines
 
-from chamber import app, config, service
+from chamber import app, config, hardware, service
 from chamber.clock import VirtualClock
 from chamber.config import LoopConfig
 from chamber.loop import Loop, RunSummary, State, Tick
@@ -174,7 +174,7 @@ def _rig(
     scenario = app.build_scenario(cfg, built, SRC)
     inner = driver
     if inner is None:
-        made = service.make_driver(cfg, built, parts, scenario, SRC)
+        made = hardware.make_driver(cfg, built, parts, scenario, SRC)
         assert isinstance(made, EmulatedDriver)
         inner = made
     clock = VirtualClock()

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chamber import app, service
+from chamber import app, hardware, service
 from chamber import simulation as simulate
 from chamber.cli import load_default
 from chamber.clock import ScaledClock, VirtualClock
@@ -71,7 +71,7 @@ def _loop(
 ) -> tuple[Loop, EmulatedDriver, list[Tick]]:
     built = app.build(cfg, "<test>")
     sc = app.build_scenario(cfg, built, "<test>")
-    driver = service.make_driver(cfg, built, app.build_service(cfg, built, "<test>"), sc, "<test>")
+    driver = hardware.make_driver(cfg, built, app.build_service(cfg, built, "<test>"), sc, "<test>")
     assert isinstance(driver, EmulatedDriver)
     ticks: list[Tick] = []
     args: dict[str, object] = {

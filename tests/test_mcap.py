@@ -28,7 +28,7 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 from proc_lines import ProcLines
 
-from chamber import app, cli, logtools, service
+from chamber import app, cli, hardware, logtools, service
 from chamber.clock import VirtualClock
 from chamber.config import LoopConfig, load
 from chamber.loop import Loop, Tick
@@ -85,7 +85,7 @@ def _run(
     built = app.build(cfg, src)
     scenario = app.build_scenario(cfg, built, src)
     parts = app.build_service(cfg, built, src)
-    driver = service.make_driver(cfg, built, parts, scenario, src)
+    driver = hardware.make_driver(cfg, built, parts, scenario, src)
     ticks: list[Tick] = []
     holder: list[Loop] = []
 
@@ -619,7 +619,7 @@ def test_write_is_cheap(tmp_path: Path) -> None:
 # last sink prints k once the MCAP sink has written the tick, as a console sink would.
 CHILD = r"""
 import sys
-from chamber import app, service
+from chamber import app, hardware, service
 from chamber.clock import ScaledClock
 from chamber.config import load
 from chamber.loop import Loop
@@ -633,7 +633,7 @@ cfg = load(path)
 built = app.build(cfg, path)
 scenario = app.build_scenario(cfg, built, path)
 parts = app.build_service(cfg, built, path)
-driver = service.make_driver(cfg, built, parts, scenario, path)
+driver = hardware.make_driver(cfg, built, parts, scenario, path)
 meta = records.Meta(
     cfg.service.id, cfg.time_unit, cfg.sample_time, tuple(parts.channel_names),
     tuple(parts.actuator_names), tuple(c.unit for c in cfg.channels),
