@@ -32,7 +32,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
-import scipy.signal
 
 Array = np.ndarray
 
@@ -204,6 +203,8 @@ def sample_state_space(
 def _ss_element_tf(phi: Array, gamma: Array, c_row: Array) -> tuple[Array, Array]:
     """C (zI - Phi)^-1 gamma as (num, den) in ascending z^-1 (num[0] == 0)."""
     n = phi.shape[0]
+    import scipy.signal  # here: it takes seconds to import, and only sampling needs it
+
     num, den = scipy.signal.ss2tf(phi, gamma.reshape(n, 1), c_row.reshape(1, n), np.zeros((1, 1)))
     # Descending powers of z, both of length n + 1: dividing by z^n makes them ascending z^-1.
     num = np.asarray(num, dtype=float).ravel()
@@ -260,6 +261,8 @@ def sample_tf(
         return DiscreteTF(np.zeros(1), np.ones(1), 0)
     if num.size >= den.size:
         raise ValueError("the transfer function must be strictly proper (deg num < deg den)")
+    import scipy.signal
+
     a, b, c, _ = scipy.signal.tf2ss(num, den)
     model = sample_ss(a, b, c, ts, delay)
     return model.element(0, 0)
