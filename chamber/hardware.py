@@ -92,32 +92,27 @@ def _needs_io(cfg: LoopConfig, source: str) -> None:
         )
 
 
-def _tclab(
-    cfg: LoopConfig,
-    built: app.Built,
-    parts: app.ServiceParts,
-    scenario: app.Scenario | None,
-    source: str,
-) -> Driver:
-    from chamber import hardware_serial
-    from drivers.serial_tclab import TclabDriver
+def _serial(device: str) -> Builder:
+    """The builder of a serial driver class (``module:Class``), imported when used."""
 
-    _needs_io(cfg, source)
-    return hardware_serial.make_driver(TclabDriver, cfg, source)
+    def build(
+        cfg: LoopConfig,
+        built: app.Built,
+        parts: app.ServiceParts,
+        scenario: app.Scenario | None,
+        source: str,
+    ) -> Driver:
+        import importlib
 
+        from chamber import hardware_serial
 
-def _framed(
-    cfg: LoopConfig,
-    built: app.Built,
-    parts: app.ServiceParts,
-    scenario: app.Scenario | None,
-    source: str,
-) -> Driver:
-    from chamber import hardware_serial
-    from drivers.serial_framed import FramedBoardDriver
+        module, name = device.split(":")
+        _needs_io(cfg, source)
+        return hardware_serial.make_driver(
+            getattr(importlib.import_module(module), name), cfg, source
+        )
 
-    _needs_io(cfg, source)
-    return hardware_serial.make_driver(FramedBoardDriver, cfg, source)
+    return build
 
 
 def _cal(spec: Any, key: str, source: str) -> calibration.Calibration:
@@ -206,8 +201,8 @@ def _usb6009(
 DRIVERS: dict[str, DriverType] = {
     "emulated": DriverType(_emulated, "driver"),
     "usb6009": DriverType(_usb6009, "driver.device"),
-    "tclab": DriverType(_tclab, "driver.port"),
-    "framed": DriverType(_framed, "driver.port"),
+    "tclab": DriverType(_serial("drivers.serial_tclab:TclabDriver"), "driver.port"),
+    "framed": DriverType(_serial("drivers.serial_framed:FramedBoardDriver"), "driver.port"),
 }
 
 

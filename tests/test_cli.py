@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from array_only import array_only
 from numpy.polynomial import polynomial as P
 
 from chamber import app, cli
@@ -244,36 +245,7 @@ def test_fast_siso_path_equals_array_path() -> None:
     fast = simulate.run(built, scenario)
     again = simulate.run(built, scenario)  # a scenario replays: fresh seeded noise each run
 
-    class ArrayOnly:
-        """The same controller seen only through the Controller protocol (no step1)."""
-
-        def __init__(self, inner: Any) -> None:
-            self.inner, self.ts = inner, inner.ts
-
-        def reset(self, y0: np.ndarray, u0: np.ndarray) -> None:
-            self.inner.reset(y0, u0)
-
-        def step(self, r: np.ndarray, y: np.ndarray, u_applied: np.ndarray) -> np.ndarray:
-            return self.inner.step(r, y, u_applied)  # type: ignore[no-any-return]
-
-        def snapshot(self) -> dict[str, float]:
-            return dict(self.inner.snapshot())
-
-        def requested(self) -> np.ndarray:
-            return self.inner.requested()
-
-        def prediction(self) -> np.ndarray | None:
-            return self.inner.prediction()
-
-    slow_built = app.Built(
-        ArrayOnly(built.controller),
-        built.design,
-        built.model,
-        built.plant_model,
-        built.u_min,
-        built.u_max,
-        built.y0,
-    )
+    slow_built = array_only(built)
     slow = simulate.run(slow_built, scenario)
     for name in ("t", "r", "y", "ym", "u", "q"):
         np.testing.assert_array_equal(getattr(fast, name), getattr(again, name))

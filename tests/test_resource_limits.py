@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from array_only import array_only
 
 from chamber import app, cli, outputs
 from chamber import simulation as simulate
@@ -690,36 +691,7 @@ def test_noise_drawn_per_chunk_is_the_same_sequence() -> None:
 def test_fast_siso_path_equals_array_path_in_chunks() -> None:
     built, scenario = _built(ex3())
 
-    class ArrayOnly:
-        """The same controller seen only through the Controller protocol (no step1)."""
-
-        def __init__(self, inner: Any) -> None:
-            self.inner, self.ts = inner, inner.ts
-
-        def reset(self, y0: np.ndarray, u0: np.ndarray) -> None:
-            self.inner.reset(y0, u0)
-
-        def step(self, r: np.ndarray, y: np.ndarray, u_applied: np.ndarray) -> np.ndarray:
-            return self.inner.step(r, y, u_applied)  # type: ignore[no-any-return]
-
-        def snapshot(self) -> dict[str, float]:
-            return dict(self.inner.snapshot())
-
-        def requested(self) -> np.ndarray:
-            return self.inner.requested()
-
-        def prediction(self) -> np.ndarray | None:
-            return self.inner.prediction()
-
-    slow_built = app.Built(
-        ArrayOnly(built.controller),
-        built.design,
-        built.model,
-        built.plant_model,
-        built.u_min,
-        built.u_max,
-        built.y0,
-    )
+    slow_built = array_only(built)
     fast = simulate.run(built, scenario, chunk=10**9)
     for size in (1, 50):
         slow = simulate.run(slow_built, scenario, chunk=size)
