@@ -80,7 +80,7 @@ def bench_sim() -> None:
     ticks = 200_000
     print(f"simulate throughput ({ticks} ticks, SISO thermal chamber; best of 3)")
     built, scenario = common.chamber_scenario(ticks)
-    from chamber import simulation as simulate
+    from chamber.compose import simulation as simulate
 
     best = 0.0
     for _ in range(3):

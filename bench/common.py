@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from importlib import resources
 
-from chamber import app
-from chamber.app import Built, Scenario
+from chamber.compose import app
+from chamber.compose.app import Built, Scenario
 from chamber.config import parse
 from controllers import sdtc
 from controllers.sdtc import Sdtc

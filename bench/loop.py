@@ -7,7 +7,7 @@
     python -m bench loop --profile            also: cProfile of the tick on a VirtualClock
 
 The thermal chamber demo config (chamber/defaults/demo.toml, scenario noise on) runs in
-``chamber.loop.Loop`` against the emulated driver, composed as ``chamber run`` does, on
+``chamber.runtime.loop.Loop`` against the emulated driver, composed as ``chamber run`` does, on
 a ScaledClock fast enough that the 0.2 min sample time lasts 50 ms of wall time. While
 it runs, a child process spins on a core. Per tick:
 
@@ -38,10 +38,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from chamber import service
-from chamber.cli import load_default
-from chamber.clock import Clock, ScaledClock, StopSignal, VirtualClock
-from chamber.loop import Tick
+from chamber.cli.main import load_default
+from chamber.runtime.clock import Clock, ScaledClock, StopSignal, VirtualClock
+from chamber.runtime.loop import Tick
+from chamber.service import run as service
 from chamber.telemetry import records
 from chamber.telemetry.bus import Bus, Item
 from drivers.base import Driver, Reading, Vec

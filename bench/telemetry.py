@@ -28,7 +28,7 @@ bench.telemetry subscribe|publish``), killed in a ``finally`` whatever happens.
    subscribed to chamber/<id>/telemetry stamps each sample on arrival. Shown: arrival −
    submit (the whole path), arrival − the payload's wall_time (which the sink stamps when
    it builds the payload on the bus thread) and their difference (queue and build).
-3. Fleet: chamber.router's Router in this process (user/password auth and its access
+3. Fleet: chamber.telemetry.zenoh.router's Router in this process (user/password auth and its access
    control: the chambers are role ``service``, the subscriber ``viewer``); ``--chambers``
    ZenohSinks in client mode, 50 to a process, chamber/bench<N>/telemetry at 10 Hz with
    k as the sequence number (status heartbeats, queryables and liveliness tokens as in the
@@ -65,15 +65,20 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from chamber import app, router, service, zenoh_session
-from chamber.clock import Clock, ScaledClock, VirtualClock
+from chamber.compose import app
 from chamber.config import LoopConfig, load
-from chamber.console import TickPrinter
-from chamber.loop import Loop, Tick
-from chamber.telemetry import mcap_sink, records, zenoh_sink
+from chamber.runtime.clock import Clock, ScaledClock, VirtualClock
+from chamber.runtime.loop import Loop, Tick
+from chamber.service import run as service
+from chamber.service.console import TickPrinter
+from chamber.telemetry import records
 from chamber.telemetry.bus import Bus, Item
-from chamber.telemetry.mcap_sink import McapSink
-from chamber.telemetry.zenoh_sink import ZenohSink
+from chamber.telemetry.mcap import sink as mcap_sink
+from chamber.telemetry.mcap.sink import McapSink
+from chamber.telemetry.zenoh import router
+from chamber.telemetry.zenoh import session as zenoh_session
+from chamber.telemetry.zenoh import sink as zenoh_sink
+from chamber.telemetry.zenoh.sink import ZenohSink
 
 __all__ = ["bench_telemetry", "take_options"]
 

@@ -24,12 +24,12 @@ from typing import IO, Any
 
 import numpy as np
 
-from chamber import app
-from chamber import simulation as _sim
-from chamber.clock import Clock, VirtualClock
+from chamber.compose import app
+from chamber.compose import simulation as _sim
 from chamber.config import LoopConfig
 from chamber.config import load as _load
 from chamber.config import parse as _parse
+from chamber.runtime.clock import Clock, VirtualClock
 
 ConfigLike = LoopConfig | str | Path
 
@@ -140,12 +140,12 @@ def simulate(config: ConfigLike, *, csv: IO[str] | None = None, keep: bool = Tru
 
 def build_service(config: ConfigLike, *, clock: Clock | None = None, **kwargs: Any) -> Any:
     """The loop `chamber run` would run, composed but not started: ``.loop``, ``.driver``,
-    ``.built`` (chamber.service.Composed). On a virtual clock unless one is given; more
-    keywords go to ``chamber.service.compose`` (``on_tick``, ``stop``, ...)."""
-    from chamber import service
+    ``.built`` (chamber.service.run.Composed). On a virtual clock unless one is given; more
+    keywords go to ``chamber.service.run.compose`` (``on_tick``, ``stop``, ...)."""
+    from chamber.service import run as service
 
     src = _resolve(config)
-    # Exactly `run`'s checks (chamber.service.check), which compose the loop they check.
+    # Exactly `run`'s checks (chamber.service.run.check), which compose the loop they check.
     checked = service.check(
         src.config, src.source, argparse.Namespace(), clock=clock or VirtualClock(), **kwargs
     )

@@ -24,8 +24,10 @@ from pydantic import (
     model_validator,
 )
 
-from chamber import ids, inputs, program
-from chamber.safety import setpoint_problem
+from chamber.common import ids, inputs
+from chamber.common.errors import ConfigError
+from chamber.runtime import program
+from chamber.runtime.safety import setpoint_problem
 
 
 def _number(x: Any) -> Any:
@@ -85,25 +87,6 @@ class KeyedError(ValueError):
     def __init__(self, key: str, problem: str) -> None:
         self.key = key
         super().__init__(problem)
-
-
-def one_line(text: str) -> str:
-    """``text`` with every control character escaped: a message that quotes a key or a
-    value from a file (a TOML key may hold a newline) stays one line."""
-    if text.isprintable():
-        return text
-    return "".join(ch if ch.isprintable() else repr(ch)[1:-1] for ch in text)
-
-
-class ConfigError(Exception):
-    """A bad configuration: str() is the one-line message 'FILE: key: problem'."""
-
-    def __init__(self, source: str, key: str, problem: str) -> None:
-        self.source = source
-        self.key = key
-        self.problem = problem
-        where = f"{source}: {key}: " if key else f"{source}: "
-        super().__init__(one_line(where + problem))
 
 
 class _Strict(BaseModel):
@@ -719,8 +702,8 @@ class TelemetrySection(_Strict):
 class LimitsSection(_Strict):
     """[limits]: how large a design or a simulation may grow before it is refused.
 
-    Checked before anything is allocated (chamber.app, chamber.simulation), so that a typo
-    in a delay, a horizon or a duration is a one-line error rather than a process the
+    Checked before anything is allocated (chamber.compose.app, chamber.compose.simulation),
+    so that a typo in a delay, a horizon or a duration is a one-line error rather than a process the
     kernel kills. Raise them for a case that is meant to be large.
     """
 
@@ -770,7 +753,7 @@ class LoopConfig(_Strict):
     def _scenario_ticks(self) -> LoopConfig:
         # limits.ticks, checked here so that every command refuses such a file alike (the
         # scenario drives `simulate` and an emulated `run`); simulate's memory is checked
-        # where the scenario is built (chamber.app.build_scenario).
+        # where the scenario is built (chamber.compose.app.build_scenario).
         sc, limit = self.scenario, self.limits.ticks
         if sc is None:
             return self
@@ -809,7 +792,7 @@ class LoopConfig(_Strict):
 
     def _check_setpoints(self) -> None:
         """Every set-point the file can ask for, held to the channels' rule
-        (chamber.safety.setpoint_problem): the scenario's and every program's targets."""
+        (chamber.runtime.safety.setpoint_problem): the scenario's and every program's targets."""
         p, _ = self.model.shape()
 
         def check(values: Sequence[float | None], key: str) -> None:

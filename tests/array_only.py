@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from chamber import app
+from chamber.compose import app
 
 
 class ArrayOnly:

@@ -13,7 +13,7 @@ def _crash_reports_stay_in_the_test_dirs(
     tmp_path_factory: pytest.TempPathFactory,
 ) -> Iterator[None]:
     """A test that makes `chamber` fail unexpectedly (on purpose or not) leaves its crash
-    report (chamber.crash) under pytest's temp dir, not in the user's state directory;
+    report (chamber.cli.crash) under pytest's temp dir, not in the user's state directory;
     subprocesses inherit it."""
     old = os.environ.get("CHAMBER_CRASH_DIR")
     os.environ["CHAMBER_CRASH_DIR"] = str(tmp_path_factory.mktemp("crash-reports"))

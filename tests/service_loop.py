@@ -6,11 +6,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from chamber import service
-from chamber.clock import Clock, VirtualClock
 from chamber.config import LoopConfig, load
-from chamber.loop import Loop, Tick
-from chamber.state import StartDecision
+from chamber.runtime.clock import Clock, VirtualClock
+from chamber.runtime.loop import Loop, Tick
+from chamber.runtime.state import StartDecision
+from chamber.service import run as service
 
 DEPLOY = Path(__file__).resolve().parent.parent / "deploy"
 

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 import chamber
-from chamber import cli
-from chamber.clock import VirtualClock
+from chamber.cli import main as cli
 from chamber.config import ConfigError
+from chamber.runtime.clock import VirtualClock
 
 DEPLOY = Path(__file__).resolve().parent.parent / "deploy"
 EMULATED = DEPLOY / "emulated.toml"

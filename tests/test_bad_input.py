@@ -2,10 +2,10 @@
 
 Every number in a file is finite and in range unless its key says otherwise (README, "A
 config file"): a NaN limit compares false with everything, so a NaN high limit would be a
-disabled trip. Each case goes through `chamber.cli.main` as a user would; `check-config`,
+disabled trip. Each case goes through `chamber.cli.main.main` as a user would; `check-config`,
 `design`, `simulate` and `run` refuse it alike, in one line naming the file and the key.
 Set-points from every source (scenario, program, operator) obey one rule
-(`chamber.safety.setpoint_problem`).
+(`chamber.runtime.safety.setpoint_problem`).
 """
 
 from __future__ import annotations
@@ -17,10 +17,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chamber import cli, service
-from chamber.clock import VirtualClock
+from chamber.cli import main as cli
 from chamber.config import load, parse
-from chamber.safety import setpoint_problem
+from chamber.runtime.clock import VirtualClock
+from chamber.runtime.safety import setpoint_problem
+from chamber.service import run as service
 
 DEPLOY = Path(__file__).resolve().parent.parent / "deploy"
 EMULATED = (DEPLOY / "emulated.toml").read_text(encoding="utf-8")
@@ -333,7 +334,7 @@ def test_a_setpoint_rate_is_positive_or_inf(
 
 
 def test_an_infinite_setpoint_rate_is_no_limit() -> None:
-    """`inf` is documented for setpoint_rate (chamber.program: that output is unlimited)."""
+    """`inf` is documented for setpoint_rate (chamber.runtime.program: that output is unlimited)."""
     cfg = parse(_sub(EMULATED, "setpoint_rate = 1.0", "setpoint_rate = inf"), "<test>")
     assert cfg.service.setpoint_rate == math.inf
 

@@ -14,8 +14,9 @@ import pytest
 from array_only import array_only
 from numpy.polynomial import polynomial as P
 
-from chamber import app, cli
-from chamber import simulation as simulate
+from chamber.cli import main as cli
+from chamber.compose import app
+from chamber.compose import simulation as simulate
 from chamber.config import parse
 from sim_plant import lti
 from sim_plant.plant import DelayedLinearPlant

@@ -2,7 +2,7 @@
 naming the file, key or flag and the problem, exit 2, nothing written; an unexpected
 exception one line too (exit 1) with its traceback in a crash file.
 
-Each case goes through ``chamber.cli.main`` in-process (a crash is made by replacing a
+Each case goes through ``chamber.cli.main.main`` in-process (a crash is made by replacing a
 command function); the one exception is the spawned viewer, a real child process. No
 test uses the network beyond 127.0.0.1, and none waits on the wall clock for more than
 the viewer's one-second grace.
@@ -24,11 +24,15 @@ from typing import Any
 import pytest
 from rerun.chunk import RrdReader
 
-from chamber import cli, crash, dashboard, ids, zenoh_session
-from chamber.loop import Loop
+from chamber.cli import crash
+from chamber.cli import main as cli
+from chamber.common import ids
+from chamber.runtime.loop import Loop
 from chamber.telemetry import records
 from chamber.telemetry.bus import Item
-from chamber.telemetry.mcap_sink import MAGIC, McapSink
+from chamber.telemetry.mcap.sink import MAGIC, McapSink
+from chamber.telemetry.zenoh import session as zenoh_session
+from chamber.ui import dashboard
 from drivers.emulated import EmulatedDriver
 
 UNRELATED = b"time,value\n0,1\n"  # somebody's file that happens to sit where we write

@@ -23,13 +23,16 @@ import zenoh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from chamber import app, hardware, service, zenoh_session
-from chamber.clock import StopSignal, VirtualClock
+from chamber.compose import app
+from chamber.compose import drivers as hardware
 from chamber.config import load
-from chamber.loop import Loop, Tick
-from chamber.safety import Safety
+from chamber.runtime.clock import StopSignal, VirtualClock
+from chamber.runtime.loop import Loop, Tick
+from chamber.runtime.safety import Safety
+from chamber.service import run as service
 from chamber.telemetry import records
-from chamber.telemetry.zenoh_sink import MAX_PAYLOAD, VERBS, ZenohSink, answer
+from chamber.telemetry.zenoh import session as zenoh_session
+from chamber.telemetry.zenoh.sink import MAX_PAYLOAD, VERBS, ZenohSink, answer
 
 DEPLOY = Path(__file__).resolve().parent.parent / "deploy"
 META = records.Meta("fuzz", "min", 0.2, ("temperature",), ("heater",))

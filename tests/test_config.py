@@ -1,7 +1,7 @@
 """Bad config files: exit 2, one line on stderr naming the file and the key, nothing else.
 
 docs/contract.md §4: "on bad input a one-line error naming the file, the key and what is wrong,
-exit 2, and nothing half-written". Most cases call chamber.cli.main in-process; a few run
+exit 2, and nothing half-written". Most cases call chamber.cli.main.main in-process; a few run
 the real console script.
 """
 
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from chamber import cli
+from chamber.cli import main as cli
 from chamber.config import ConfigError, load, parse
 
 CHAMBER = str(Path(sys.executable).with_name("chamber"))
@@ -433,7 +433,7 @@ def test_csv_in_missing_directory_exit_2(
     csv = tmp_path / "no" / "such" / "out.csv"
     assert cli.main(["simulate", str(cfg), "--json", "--csv", str(csv)]) == 2
     cap = capsys.readouterr()
-    # chamber.outputs names the flag and the missing directory (tests/test_dashboard.py).
+    # chamber.common.outputs names the flag and the missing directory (tests/test_dashboard.py).
     _assert_one_error_line(cap.err, cap.out, csv.parent, ("--csv", "does not exist"))
     assert not (tmp_path / "no").exists()
 

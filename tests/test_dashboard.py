@@ -8,13 +8,14 @@ back with Rerun's own reader (``rerun.chunk.RrdReader``): every series must hold
 the published values at the right plant times, the alarm and mode logs their entries,
 and the recording its blueprint. ``chamber dashboard`` runs as a process against a zenoh
 session of the test's own on a free loopback port; ``chamber replay`` on an MCAP log that
-chamber.telemetry.mcap_sink wrote from the same run.
+chamber.telemetry.mcap.sink wrote from the same run.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import subprocess
 import sys
 import threading
@@ -28,13 +29,17 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from chamber import app, cli, dashboard, hardware, service
-from chamber.clock import VirtualClock
+from chamber.cli import main as cli
+from chamber.compose import app
+from chamber.compose import drivers as hardware
 from chamber.config import LoopConfig, load
-from chamber.dashboard import MODE_CODES, PLANT_TIME, TICK, WALL_TIME, Dashboard, Output, Viewer
-from chamber.loop import Loop, Tick
-from chamber.safety import Safety
+from chamber.runtime.clock import VirtualClock
+from chamber.runtime.loop import Loop, Tick
+from chamber.runtime.safety import Safety
+from chamber.service import run as service
 from chamber.telemetry import records
+from chamber.ui import dashboard
+from chamber.ui.dashboard import MODE_CODES, PLANT_TIME, TICK, WALL_TIME, Dashboard, Output, Viewer
 
 ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = ROOT / "deploy" / "emulated.toml"
@@ -635,7 +640,7 @@ def test_chamber_dashboard_saves_what_it_received(run: Run, tmp_path: Path) -> N
 
 def test_chamber_dashboard_reads_the_zenoh_sink(run: Run, tmp_path: Path) -> None:
     zenoh_sink = pytest.importorskip(
-        "chamber.telemetry.zenoh_sink", reason="the zenoh sink is not there"
+        "chamber.telemetry.zenoh.sink", reason="the zenoh sink is not there"
     )
     from chamber.telemetry.bus import Item
 
@@ -707,19 +712,19 @@ def test_chamber_dashboard_refuses_a_missing_directory(tmp_path: Path) -> None:
 def test_replay_without_the_mcap_reader_says_so_and_writes_nothing(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    monkeypatch.setitem(sys.modules, "chamber.telemetry.mcap_sink", None)  # import fails
+    monkeypatch.setitem(sys.modules, "chamber.telemetry.mcap.sink", None)  # import fails
     log = tmp_path / "run.mcap"
     log.write_bytes(b"")
     out = tmp_path / "replay.rrd"
     assert cli.main(["replay", str(log), "--save", str(out)]) == 2
-    assert "needs chamber.telemetry.mcap_sink" in capsys.readouterr().err
+    assert "needs chamber.telemetry.mcap.sink" in capsys.readouterr().err
     assert not out.exists()
 
 
 def test_replay_of_a_file_that_is_no_mcap_log_writes_nothing(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    pytest.importorskip("chamber.telemetry.mcap_sink")
+    pytest.importorskip("chamber.telemetry.mcap.sink")
     log = tmp_path / "notes.mcap"
     log.write_text("not a log\n")
     out = tmp_path / "x.rrd"
@@ -752,8 +757,8 @@ def test_replay_of_a_missing_file_is_bad_input(
 
 def test_replay_shows_an_mcap_log_as_it_was_recorded(run: Run, tmp_path: Path) -> None:
     mcap_sink = pytest.importorskip(
-        "chamber.telemetry.mcap_sink",
-        reason="the MCAP sink (chamber.telemetry.mcap_sink) is not there",
+        "chamber.telemetry.mcap.sink",
+        reason="the MCAP sink (chamber.telemetry.mcap.sink) is not there",
     )
     from chamber.telemetry.bus import Item
 
@@ -803,7 +808,8 @@ def test_serve_binds_the_loopback_interface_only(run: Run) -> None:
     with Viewer(Output("serve", web_port=web, grpc_port=grpc)) as viewer:
         assert viewer.url is not None
         assert viewer.url.startswith(f"http://127.0.0.1:{web}/?url=")
-        assert f"127.0.0.1%3A{grpc}%2Fproxy" in viewer.url
+        # rerun names its gRPC endpoint /proxy before 0.47 and /relay since; both are accepted
+        assert re.search(rf"127\.0\.0\.1%3A{grpc}%2F(proxy|relay)\b", viewer.url)
         Dashboard(viewer.rec, run.config).feed(run.telemetry[0])
         listening = _listeners()
         if listening is None:

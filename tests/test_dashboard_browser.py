@@ -32,13 +32,15 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from chamber import app, dashboard, hardware
-from chamber.clock import VirtualClock
+from chamber.compose import app
+from chamber.compose import drivers as hardware
 from chamber.config import load
-from chamber.dashboard import DUTY_COLOURS, SIGNALS, Dashboard, Output, Viewer
-from chamber.loop import Loop, Tick
-from chamber.safety import Safety
+from chamber.runtime.clock import VirtualClock
+from chamber.runtime.loop import Loop, Tick
+from chamber.runtime.safety import Safety
 from chamber.telemetry import records
+from chamber.ui import dashboard
+from chamber.ui.dashboard import DUTY_COLOURS, SIGNALS, Dashboard, Output, Viewer
 
 pytestmark = pytest.mark.browser
 

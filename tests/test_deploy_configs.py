@@ -9,9 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from chamber import cli, service
-from chamber.clock import VirtualClock
+from chamber.cli import main as cli
 from chamber.config import load
+from chamber.runtime.clock import VirtualClock
+from chamber.service import run as service
 
 DEPLOY = Path(__file__).resolve().parent.parent / "deploy"
 CONFIGS = sorted(DEPLOY.glob("*.toml"))

@@ -41,12 +41,15 @@ import pytest
 from nidaqmx.errors import DaqError, DaqNotFoundError, DaqReadError
 from proc_lines import ProcLines
 
-from chamber import app, config, hardware, service
-from chamber.clock import VirtualClock
+from chamber import config
+from chamber.compose import app
+from chamber.compose import drivers as hardware
 from chamber.config import LoopConfig
-from chamber.loop import Loop, RunSummary, State, Tick
-from chamber.safety import Safety, SafetyLimits
-from chamber.state import PowerFailPolicy, StateStore, StateWriter, decide_start
+from chamber.runtime.clock import VirtualClock
+from chamber.runtime.loop import Loop, RunSummary, State, Tick
+from chamber.runtime.safety import Safety, SafetyLimits
+from chamber.runtime.state import PowerFailPolicy, StateStore, StateWriter, decide_start
+from chamber.service import run as service
 from drivers.base import Reading
 from drivers.calibration import Lm35
 from drivers.emulated import EmulatedDriver
@@ -1324,7 +1327,7 @@ def test_the_state_writer_survives_a_failed_save(
 
 _DIE_IN_RENAME = """
 import os, signal, sys
-from chamber.state import StateStore
+from chamber.runtime.state import StateStore
 store = StateStore(sys.argv[1])
 store.save({"mode": "run", "seq": 1})
 os.replace = lambda src, dst: os.kill(os.getpid(), signal.SIGKILL)
@@ -1352,7 +1355,7 @@ def test_killed_between_write_and_rename_the_temporary_file_is_ignored(tmp_path:
 
 _WRITE_FOREVER = """
 import sys
-from chamber.state import StateStore
+from chamber.runtime.state import StateStore
 store = StateStore(sys.argv[1])
 seq = 0
 while True:

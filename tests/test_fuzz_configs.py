@@ -56,8 +56,8 @@ import pytest
 from hypothesis import HealthCheck, given, note, settings
 from hypothesis import strategies as st
 
-from chamber import cli
 from chamber import config as chamber_config
+from chamber.cli import main as cli
 
 ROOT = Path(__file__).resolve().parent.parent
 DEPLOY_FILES = sorted((ROOT / "deploy").glob("*.toml"))
@@ -501,7 +501,7 @@ def _show_warning(
     sys.stderr.write(warnings.formatwarning(message, category, filename, lineno, line))
 
 
-#: chamber.crash writes the traceback of an internal error here (CHAMBER_CRASH_DIR).
+#: chamber.cli.crash writes the traceback of an internal error here (CHAMBER_CRASH_DIR).
 CRASH_ENV = "CHAMBER_CRASH_DIR"
 
 

@@ -15,14 +15,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chamber import app, hardware, service
-from chamber import simulation as simulate
-from chamber.cli import load_default
-from chamber.clock import ScaledClock, VirtualClock
+from chamber.cli.main import load_default
+from chamber.compose import app
+from chamber.compose import drivers as hardware
+from chamber.compose import simulation as simulate
 from chamber.config import ConfigError, LoopConfig, parse
-from chamber.console import TickPrinter, describe_model, poly_s
-from chamber.loop import Loop, State, Tick
-from chamber.ticklog import TickLog, columns
+from chamber.runtime.clock import ScaledClock, VirtualClock
+from chamber.runtime.loop import Loop, State, Tick
+from chamber.runtime.ticklog import TickLog, columns
+from chamber.service import run as service
+from chamber.service.console import TickPrinter, describe_model, poly_s
 from drivers.base import Driver, DriverClosedError, Reading
 from drivers.emulated import EmulatedDriver
 from sim_plant import lti
@@ -768,7 +770,7 @@ def test_a_longer_gap_latches_safe() -> None:
 
 
 def test_lateness_statistics_mean_max_and_windowed_p99() -> None:
-    from chamber.loop import LATENESS_WINDOW, _LatenessStats
+    from chamber.runtime.loop import LATENESS_WINDOW, _LatenessStats
 
     rng = np.random.default_rng(3)
     xs = rng.exponential(1e-3, 3 * LATENESS_WINDOW)

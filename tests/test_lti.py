@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import scipy.signal as sig
 
-from chamber import app
+from chamber.compose import app
 from chamber.config import parse
 from sim_plant import lti
 from sim_plant.plant import DelayedLinearPlant
@@ -99,7 +99,7 @@ filter_poles = [0.9]
 
 
 def test_chamber_539_from_538_mimo_config() -> None:
-    # The same (5.39) through a MIMO [model] table and chamber.app.sample_model.
+    # The same (5.39) through a MIMO [model] table and chamber.compose.app.sample_model.
     cfg = parse(CHAMBER_538_TOML, "chamber538.toml")
     model = app.sample_model(cfg.model, cfg.sample_time, "chamber538.toml", "model")
     assert (model.n_outputs, model.n_inputs) == (2, 2)

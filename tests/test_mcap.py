@@ -1,4 +1,4 @@
-"""The MCAP log (chamber.telemetry.mcap_sink) and `chamber log`: round trip, rotation,
+"""The MCAP log (chamber.telemetry.mcap.sink) and `chamber log`: round trip, rotation,
 Foxglove's and rerun's view of the file, a full disk, and a writer killed with SIGKILL.
 
 Runs are composed as `chamber run` composes them (deploy/*.toml, the emulated driver) on
@@ -28,14 +28,20 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 from proc_lines import ProcLines
 
-from chamber import app, cli, hardware, logtools, service
-from chamber.clock import VirtualClock
+from chamber.cli import main as cli
+from chamber.compose import app
+from chamber.compose import drivers as hardware
 from chamber.config import LoopConfig, load
-from chamber.loop import Loop, Tick
-from chamber.safety import Safety
+from chamber.runtime.clock import VirtualClock
+from chamber.runtime.loop import Loop, Tick
+from chamber.runtime.safety import Safety
+from chamber.service import run as service
 from chamber.telemetry import records
 from chamber.telemetry.bus import Bus, Item
-from chamber.telemetry.mcap_sink import (
+from chamber.telemetry.mcap import tools as logtools
+from chamber.telemetry.mcap.proto import Tick as TickMsg
+from chamber.telemetry.mcap.proto import file_descriptor_proto
+from chamber.telemetry.mcap.sink import (
     TOPIC_CONFIG,
     TOPIC_EVENTS,
     TOPIC_TELEMETRY,
@@ -43,8 +49,6 @@ from chamber.telemetry.mcap_sink import (
     iter_records,
     json_ready,
 )
-from chamber.telemetry.proto import Tick as TickMsg
-from chamber.telemetry.proto import file_descriptor_proto
 
 ROOT = Path(__file__).resolve().parent.parent
 DEPLOY = ROOT / "deploy"
@@ -250,7 +254,9 @@ def test_the_schema_is_what_foxglove_decodes(tmp_path: Path) -> None:
 
 def test_tick_proto_matches_the_runtime_descriptor() -> None:
     # tick.proto is the reference text; the service builds the descriptor in code.
-    text = (ROOT / "chamber" / "telemetry" / "proto" / "tick.proto").read_text(encoding="utf-8")
+    text = (ROOT / "chamber" / "telemetry" / "mcap" / "proto" / "tick.proto").read_text(
+        encoding="utf-8"
+    )
     text = re.sub(r"//[^\n]*", "", text)
     declared: dict[str, list[tuple[str, str, int]]] = {}
     field = re.compile(r"^\s*(repeated\s+)?(map<[^>]+>|[\w.]+)\s+(\w+)\s*=\s*(\d+)\s*;", re.M)
@@ -619,14 +625,15 @@ def test_write_is_cheap(tmp_path: Path) -> None:
 # last sink prints k once the MCAP sink has written the tick, as a console sink would.
 CHILD = r"""
 import sys
-from chamber import app, hardware, service
-from chamber.clock import ScaledClock
+from chamber.compose import app, drivers as hardware
+from chamber.service import run as service
+from chamber.runtime.clock import ScaledClock
 from chamber.config import load
-from chamber.loop import Loop
-from chamber.safety import Safety
+from chamber.runtime.loop import Loop
+from chamber.runtime.safety import Safety
 from chamber.telemetry import records
 from chamber.telemetry.bus import Bus, Item
-from chamber.telemetry.mcap_sink import McapSink
+from chamber.telemetry.mcap.sink import McapSink
 
 path, log_dir, speed = sys.argv[1], sys.argv[2], float(sys.argv[3])
 cfg = load(path)

@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 from service_loop import composed_loop, deploy_config
 
-from chamber import service
-from chamber.clock import VirtualClock
-from chamber.loop import Loop, Tick
-from chamber.state import PowerFailPolicy, StateStore, decide_start
+from chamber.runtime.clock import VirtualClock
+from chamber.runtime.loop import Loop, Tick
+from chamber.runtime.state import PowerFailPolicy, StateStore, decide_start
+from chamber.service import run as service
 
 _cfg = deploy_config
 _loop = composed_loop

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chamber import cli
+from chamber.cli import main as cli
 
 DEPLOY = Path(__file__).resolve().parent.parent / "deploy"
 

@@ -17,8 +17,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from chamber import program as program_module
-from chamber.program import (
+from chamber.runtime import program as program_module
+from chamber.runtime.program import (
     Hold,
     Program,
     ProgramRunner,

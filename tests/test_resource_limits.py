@@ -25,8 +25,10 @@ import numpy as np
 import pytest
 from array_only import array_only
 
-from chamber import app, cli, outputs
-from chamber import simulation as simulate
+from chamber.cli import main as cli
+from chamber.common import outputs
+from chamber.compose import app
+from chamber.compose import simulation as simulate
 from chamber.config import ConfigError, parse
 from controllers import carima, gpc_mr
 from sim_plant.plant import MeasurementNoise

@@ -21,12 +21,14 @@ import numpy as np
 import pytest
 import zenoh
 
-from chamber import cmd, router, zenoh_session
+from chamber.cli import cmd
 from chamber.config import ConfigError
-from chamber.loop import Tick
+from chamber.runtime.loop import Tick
 from chamber.telemetry import records
 from chamber.telemetry.bus import Item
-from chamber.telemetry.zenoh_sink import ZenohSink
+from chamber.telemetry.zenoh import router
+from chamber.telemetry.zenoh import session as zenoh_session
+from chamber.telemetry.zenoh.sink import ZenohSink
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLE = ROOT / "deploy" / "zenoh" / "router.toml"

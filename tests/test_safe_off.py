@@ -15,9 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chamber import cli, safe_off
-from chamber.cli import load_default
+from chamber.cli import main as cli
+from chamber.cli.main import load_default
 from chamber.config import ConfigError
+from chamber.service import safe_off
 from drivers.base import Driver, DriverClosedError, Reading, Vec
 from drivers.emulated import EmulatedDriver
 

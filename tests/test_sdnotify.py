@@ -1,4 +1,4 @@
-"""chamber.sdnotify against a real AF_UNIX datagram socket standing in for systemd.
+"""chamber.runtime.sdnotify against a real AF_UNIX datagram socket standing in for systemd.
 
 No sleeping: the watchdog gate is driven with explicit ``now`` values.
 """
@@ -17,8 +17,9 @@ from importlib import resources
 
 import pytest
 
-from chamber import sdnotify, service
-from chamber.sdnotify import Notifier, WatchdogGate
+from chamber.runtime import sdnotify
+from chamber.runtime.sdnotify import Notifier, WatchdogGate
+from chamber.service import run as service
 
 RECV_TIMEOUT_S = 2.0
 
@@ -149,7 +150,7 @@ def test_watchdog_interval(
 def test_an_unusable_notify_socket_is_reported_once_and_ignored(
     value: str, caplog: pytest.LogCaptureFixture
 ) -> None:
-    with caplog.at_level(logging.WARNING, logger="chamber.sdnotify"):
+    with caplog.at_level(logging.WARNING, logger="chamber.runtime.sdnotify"):
         n = Notifier({"NOTIFY_SOCKET": value, "WATCHDOG_USEC": "60000000"})
         assert not n.enabled
         assert not n.ready()
@@ -163,7 +164,7 @@ def test_send_failures_are_counted_logged_once_and_never_raise(
     tmp_path_factory: pytest.TempPathFactory, caplog: pytest.LogCaptureFixture
 ) -> None:
     path = tmp_path_factory.mktemp("n") / "gone"  # nothing listens here
-    with caplog.at_level(logging.WARNING, logger="chamber.sdnotify"):
+    with caplog.at_level(logging.WARNING, logger="chamber.runtime.sdnotify"):
         n = Notifier({"NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "60000000"})
         assert n.enabled
         assert [n.ready(), n.watchdog(), n.status("x"), n.stopping()] == [False] * 4
@@ -308,14 +309,26 @@ def _service_notifies() -> bool:
 
 
 @pytest.mark.realtime
-@pytest.mark.skipif(not _service_notifies(), reason="chamber.service does not notify systemd yet")
+@pytest.mark.skipif(
+    not _service_notifies(), reason="chamber.service.run does not notify systemd yet"
+)
 def test_run_notifies_systemd(path_socket: tuple[str, socket.socket]) -> None:
     name, sock = path_socket
     demo = str(resources.files("chamber").joinpath("defaults/demo.toml"))
     env = {**os.environ, "NOTIFY_SOCKET": name, "WATCHDOG_USEC": "60000000"}
     env.pop("WATCHDOG_PID", None)
     proc = subprocess.run(
-        [sys.executable, "-m", "chamber.cli", "run", demo, "--speed", "1000", "--duration", "1"],
+        [
+            sys.executable,
+            "-m",
+            "chamber.cli",
+            "run",
+            demo,
+            "--speed",
+            "1000",
+            "--duration",
+            "1",
+        ],
         capture_output=True,
         text=True,
         timeout=30,

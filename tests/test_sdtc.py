@@ -15,8 +15,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from numpy.polynomial import polynomial as P
 
-from chamber import app
-from chamber import simulation as simulate
+from chamber.compose import app
+from chamber.compose import simulation as simulate
 from chamber.config import parse
 from controllers import poly, sdtc
 from controllers.base import Controller

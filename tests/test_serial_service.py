@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chamber import service
-from chamber.clock import ScaledClock
 from chamber.config import parse
+from chamber.runtime.clock import ScaledClock
+from chamber.service import run as service
 from drivers.serial_emulators import EmulatedChamberBoard, EmulatedTclab
 
 DEPLOY = Path(__file__).resolve().parent.parent / "deploy"

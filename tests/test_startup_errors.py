@@ -4,7 +4,7 @@
   there at all (no such port, not a serial port, no NI-DAQmx, no such DAQ device), exit 1
   when it is there but fails; no log file, no state file afterwards.
 - `check-config` and `run` give the same verdict on the same file: they run one check
-  (chamber.service.check).
+  (chamber.service.run.check).
 - `check-config --probe` opens the device read only, says what answered in one line,
   drives nothing and closes the device; a failed probe is one line, exit 2.
 - A runtime fault (a telemetry port already taken, a full disk under the MCAP log, the
@@ -13,7 +13,7 @@
   line and the status payload's ``faults``.
 
 The service runs in-process: on a virtual clock, or at a very high --speed through
-chamber.cli.main. Nothing here sleeps; the longest wait is the board's one-second
+chamber.cli.main.main. Nothing here sleeps; the longest wait is the board's one-second
 handshake in the probe of a device that does not answer.
 """
 
@@ -36,17 +36,21 @@ from fake_daq import FakeBackend
 from nidaqmx.errors import DaqError, DaqNotFoundError
 
 import drivers.usb6009
-from chamber import cli, service, zenoh_session
-from chamber.clock import VirtualClock
+from chamber.cli import main as cli
 from chamber.config import load
-from chamber.health import Health
-from chamber.loop import Loop, Tick
-from chamber.sdnotify import Notifier
-from chamber.state import StateStore
-from chamber.telemetry import mcap_sink, records, zenoh_sink
-from chamber.telemetry.mcap_sink import McapSink
-from chamber.telemetry.zenoh_sink import ZenohSink
-from chamber.ticklog import TickLog
+from chamber.runtime.clock import VirtualClock
+from chamber.runtime.health import Health
+from chamber.runtime.loop import Loop, Tick
+from chamber.runtime.sdnotify import Notifier
+from chamber.runtime.state import StateStore
+from chamber.runtime.ticklog import TickLog
+from chamber.service import run as service
+from chamber.telemetry import records
+from chamber.telemetry.mcap import sink as mcap_sink
+from chamber.telemetry.mcap.sink import McapSink
+from chamber.telemetry.zenoh import session as zenoh_session
+from chamber.telemetry.zenoh import sink as zenoh_sink
+from chamber.telemetry.zenoh.sink import ZenohSink
 from drivers.serial_emulators import EmulatedChamberBoard, EmulatedTclab
 from drivers.serial_framed import format_frame
 
@@ -369,7 +373,7 @@ VERDICTS: list[tuple[str, Edit, str | None]] = [
         _replace(
             "filter_poles = [0.95, 0.97]\nu_min = 0.0", "filter_poles = [0.95, 0.97]\nu_min = 2.0"
         ),
-        "u_min",  # named controller.u_min by chamber.app, not controllers.robust.u_min
+        "u_min",  # named controller.u_min by chamber.compose.app, not controllers.robust.u_min
     ),
     (
         "alternate-poles",

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pytest
 
-from chamber.cli import load_default
+from chamber.cli.main import load_default
 
 ROOT = Path(__file__).resolve().parents[1]
 UNIT = ROOT / "deploy" / "chamber.service"
@@ -213,7 +213,8 @@ _CHILD = textwrap.dedent(
 
     import numpy, scipy.linalg, scipy.signal, serial
     assert ctypes.CFUNCTYPE(ctypes.c_int)(lambda: 7)() == 7  # libffi closures
-    from chamber import cli, safe_off
+    from chamber.cli import main as cli
+    from chamber.service import safe_off
     demo = str(resources.files("chamber").joinpath("defaults/demo.toml"))
     assert cli.main(["simulate", demo, "--json"]) == 0
     cfg, source = cli.load_default()

@@ -14,13 +14,13 @@ import pytest
 from service_loop import composed_loop as _loop
 from service_loop import deploy_config as _cfg
 
-from chamber.clock import ScaledClock, VirtualClock
 from chamber.config import load
-from chamber.loop import Tick
+from chamber.runtime.clock import ScaledClock, VirtualClock
+from chamber.runtime.loop import Tick
 from chamber.telemetry import records
 from chamber.telemetry.bus import Bus, Item
-from chamber.telemetry.mcap_sink import McapSink
-from chamber.telemetry.zenoh_sink import ZenohSink
+from chamber.telemetry.mcap.sink import McapSink
+from chamber.telemetry.zenoh.sink import ZenohSink
 
 DEPLOY = Path(__file__).resolve().parent.parent / "deploy"
 META = records.Meta("robust", "min", 0.2, ("temperature",), ("heater",), ("°C",))

@@ -22,12 +22,13 @@ import numpy as np
 import pytest
 import zenoh
 
-from chamber import cmd, zenoh_session
+from chamber.cli import cmd
 from chamber.config import TelemetrySection
-from chamber.loop import Lateness, Tick
+from chamber.runtime.loop import Lateness, Tick
 from chamber.telemetry import records
 from chamber.telemetry.bus import Bus, Item
-from chamber.telemetry.zenoh_sink import (
+from chamber.telemetry.zenoh import session as zenoh_session
+from chamber.telemetry.zenoh.sink import (
     COMMAND_QUEUE,
     MAX_PAYLOAD,
     VERBS,
@@ -546,7 +547,7 @@ def test_a_sink_left_open_does_not_keep_the_process_alive() -> None:
     # was never closed would hang the interpreter's exit.
     code = (
         "from chamber.telemetry.records import Meta\n"
-        "from chamber.telemetry.zenoh_sink import ZenohSink\n"
+        "from chamber.telemetry.zenoh.sink import ZenohSink\n"
         "meta = Meta('left', 's', 1.0, ('y',), ('u',))\n"
         f"sink = ZenohSink(meta, listen=['{free_endpoint()}'],\n"
         "                 command_handler=lambda verb, value: (True, ''))\n"
@@ -712,7 +713,7 @@ def test_chamber_cmd_usage_errors(
 
 
 def test_cli_parser_knows_cmd_and_router() -> None:
-    from chamber import cli
+    from chamber.cli import main as cli
 
     args = cli.parser().parse_args(["cmd", "setpoint", "-5", "--chamber", "demo"])
     assert (args.verb, args.value, args.chamber, args.connect) == ("setpoint", "-5", "demo", None)

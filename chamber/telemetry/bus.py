@@ -5,7 +5,7 @@ bus thread hands every item to every sink in order, timing each sink. A sink tha
 is counted and kept (a full disk may empty, a router may come back); one that keeps
 failing cannot slow the loop down, only fill the queue, whose overflow is dropped.
 
-Faults are also reported, to ``report(name, problem)`` (chamber.health): after every
+Faults are also reported, to ``report(name, problem)`` (chamber.runtime.health): after every
 ``open`` and ``write`` that raised (the exception's text), or while the sink's optional
 ``fault`` attribute names a problem it handles without raising (a zenoh session that
 could not open); ``report(name, None)`` once such a sink works again. The queue reports
@@ -24,7 +24,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from chamber.loop import Tick
+from chamber.runtime.loop import Tick
 
 
 @dataclass(frozen=True)

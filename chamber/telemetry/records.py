@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from chamber.loop import Tick
+from chamber.runtime.loop import Tick
 
 TELEMETRY_SCHEMA = "chamber.telemetry/1"
 STATUS_SCHEMA = "chamber.status/1"

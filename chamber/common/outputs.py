@@ -22,7 +22,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
-from chamber.config import ConfigError
+from chamber.common.errors import ConfigError
 
 Recognise = Callable[[Path], bool]
 

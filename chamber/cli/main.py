@@ -3,7 +3,7 @@
 Exit status: 0 on success, 2 on bad input (one line on stderr naming the file, the key
 or the flag and the problem; nothing half-written), 1 on an unexpected failure, 130 on
 Ctrl-C. An unexpected failure is one line too, ``chamber: COMMAND: internal error: TYPE:
-MESSAGE``, naming the crash file that holds its traceback (chamber.crash); ``--debug``
+MESSAGE``, naming the crash file that holds its traceback (chamber.cli.crash); ``--debug``
 also prints the traceback. A command that drives hardware has made its outputs safe
 before such an error reaches ``main`` (the loop's and the service's own finally blocks).
 """
@@ -24,11 +24,14 @@ from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
 
-from chamber import api, crash, ids, inputs, outputs
-from chamber.config import ConfigError, LoopConfig, load, one_line, parse
+from chamber import api
+from chamber.cli import crash
+from chamber.common import ids, inputs, outputs
+from chamber.common.errors import one_line
+from chamber.config import ConfigError, LoopConfig, load, parse
 
 if TYPE_CHECKING:
-    from chamber.dashboard import Output
+    from chamber.ui.dashboard import Output
 
 DEFAULT_CONFIG = "defaults/demo.toml"
 
@@ -80,7 +83,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_check_config(args: argparse.Namespace) -> int:
-    from chamber import service
+    from chamber.service import run as service
 
     cfg = _load(args.file)
     # Exactly `run`'s checks (service.check); with --probe the driver is opened read only.
@@ -92,7 +95,7 @@ def cmd_check_config(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     import faulthandler
 
-    from chamber import service
+    from chamber.service import run as service
 
     # A watchdog kill (SIGABRT) then leaves the stuck thread's traceback in the journal.
     # A stderr that is no file (a notebook, a captured stream) has nowhere to dump to.
@@ -103,21 +106,21 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_safe_off(args: argparse.Namespace) -> int:
-    from chamber import safe_off
+    from chamber.service import safe_off
 
     cfg = _load(args.file)
     return safe_off.safe_off(cfg, args.file)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from chamber import service
+    from chamber.service import run as service
 
     cfg, source = load_default()
     return service.run(cfg, source, args, demo=True)
 
 
 def cmd_log_recover(args: argparse.Namespace) -> int:
-    from chamber import logtools
+    from chamber.telemetry.mcap import tools as logtools
 
     try:
         result = logtools.recover(args.file, args.output, force=args.force)
@@ -129,7 +132,7 @@ def cmd_log_recover(args: argparse.Namespace) -> int:
 
 
 def cmd_log_info(args: argparse.Namespace) -> int:
-    from chamber import logtools
+    from chamber.telemetry.mcap import tools as logtools
 
     try:
         lines = logtools.info(args.file)
@@ -141,9 +144,9 @@ def cmd_log_info(args: argparse.Namespace) -> int:
 
 
 def _dashboard_output(args: argparse.Namespace) -> Output:
-    """Where the recording goes; a --save target checked (chamber.outputs) before anything
+    """Where the recording goes; a --save target checked (chamber.common.outputs) before anything
     starts: an existing file that is no Rerun recording is replaced only with --force."""
-    from chamber import dashboard
+    from chamber.ui import dashboard
 
     if args.save is not None:
         own = outputs.starts_with(dashboard.RRD_MAGIC)
@@ -167,7 +170,7 @@ def _recording(output: Output) -> Iterator[Output]:
 
 
 def cmd_dashboard(args: argparse.Namespace) -> int:
-    from chamber import dashboard
+    from chamber.ui import dashboard
 
     output = _dashboard_output(args)
     endpoints = args.connect or [dashboard.DEFAULT_ENDPOINT]
@@ -190,7 +193,7 @@ def cmd_dashboard(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from chamber import dashboard
+    from chamber.ui import dashboard
 
     problem = inputs.problem(args.file)
     if problem is not None:
@@ -247,7 +250,7 @@ def _chamber_id(text: str) -> str:
 
 
 def _endpoint(text: str) -> str:
-    from chamber import zenoh_session
+    from chamber.telemetry.zenoh import session as zenoh_session
 
     problem = zenoh_session.check_endpoint(text)
     if problem is not None:
@@ -277,7 +280,7 @@ def _viewer_flags(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_cmd(args: argparse.Namespace) -> int:
-    from chamber import cmd
+    from chamber.cli import cmd
 
     return cmd.run(
         args.verb,
@@ -295,7 +298,7 @@ def cmd_cmd(args: argparse.Namespace) -> int:
 
 
 def cmd_router(args: argparse.Namespace) -> int:
-    from chamber import router
+    from chamber.telemetry.zenoh import router
 
     return router.run(args.config)
 
@@ -585,7 +588,3 @@ def _main(words: list[str], said: _Warnings) -> int:
         return 0
     except Exception as exc:  # MemoryError and RecursionError included
         return _internal_error(exc, command, words, debug)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -70,8 +70,9 @@ from typing import Any, TextIO
 
 import zenoh
 
-from chamber import inputs, zenoh_session
+from chamber.common import inputs
 from chamber.config import ConfigError
+from chamber.telemetry.zenoh import session as zenoh_session
 
 ROLES = ("service", "operator", "viewer")
 ALL_MESSAGES = (

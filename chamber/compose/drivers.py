@@ -2,8 +2,8 @@
 real drivers from the config's [driver], [[channels]] and [[actuators]].
 
 ``DRIVERS`` is the one place a ``[driver] type`` becomes a builder (and names the key a
-device error is reported under); ``chamber.service``, ``chamber.safe_off`` and
-``chamber.startup`` all go through it. The drivers take plain dataclasses; this module
+device error is reported under); ``chamber.service.run``, ``chamber.service.safe_off`` and
+``chamber.service.startup`` all go through it. The drivers take plain dataclasses; this module
 maps the validated config onto them and turns every problem into a ConfigError naming
 the file and the key, at load time, so a service never starts half-configured.
 
@@ -20,12 +20,14 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from chamber import app
+from chamber.compose import app
 from chamber.config import ConfigError, LoopConfig
 from drivers import calibration, usb6009
 from drivers.base import Driver
+from drivers.channel_map import ChannelMap
 from drivers.emulated import EmulatedDriver
 from drivers.reconnect import ReconnectPolicy
+from drivers.serial_device import BACKOFF_CAP
 from sim_plant.plant import Actuators
 
 Builder = Callable[[LoopConfig, app.Built, app.ServiceParts, app.Scenario | None, str], Driver]
@@ -36,7 +38,7 @@ class DriverType:
     """How one ``[driver] type`` is built, and the key that names its device."""
 
     build: Builder
-    key: str  # what a device error is reported under (chamber.startup)
+    key: str  # what a device error is reported under (chamber.service.startup)
 
 
 def make_driver(
@@ -104,13 +106,9 @@ def _serial(device: str) -> Builder:
     ) -> Driver:
         import importlib
 
-        from chamber import hardware_serial
-
         module, name = device.split(":")
         _needs_io(cfg, source)
-        return hardware_serial.make_driver(
-            getattr(importlib.import_module(module), name), cfg, source
-        )
+        return make_serial_driver(getattr(importlib.import_module(module), name), cfg, source)
 
     return build
 
@@ -207,3 +205,48 @@ DRIVERS: dict[str, DriverType] = {
 
 
 __all__ = ["DRIVERS", "DriverType", "device_key", "make_driver", "reconnect_policy"]
+
+
+# Serial drivers: the TCLab kit and the chamber interface board. Both devices have two
+# outputs and two inputs; ``index`` in [[channels]] and [[actuators]] picks which
+# (1-based); without it the loop's channels are the device's first ones in order.
+
+BAUD = 115200
+
+
+def make_serial_driver(device_class: Callable[..., Driver], cfg: LoopConfig, source: str) -> Driver:
+    """``device_class`` (TclabDriver, FramedBoardDriver) on the file's port, behind the
+    file's channels; chamber.compose.drivers ``DRIVERS`` says which class a type is."""
+    d = cfg.driver
+    assert d.port is not None  # checked by DriverSection
+    if d.reconnect.attempts < 1:
+        raise ConfigError(source, "driver.reconnect.attempts", "a serial driver needs >= 1")
+    device = device_class(
+        d.port,
+        baudrate=d.baud or BAUD,
+        reply_timeout_s=d.timeout,
+        reconnect=reconnect_policy(cfg, BACKOFF_CAP),
+        time_unit_s=cfg.seconds_per_unit,
+    )
+    outputs = _indices([c.index for c in cfg.channels], 2, "channels", source)
+    inputs = _indices([a.index for a in cfg.actuators], 2, "actuators", source)
+    for j, a in enumerate(cfg.actuators):
+        if a.range != (0.0, 1.0) or a.safe != 0.0:
+            raise ConfigError(
+                source, f"actuators[{j}]", f"a {d.type} output is a duty in [0, 1], safe at 0"
+            )
+    return ChannelMap(device, outputs=outputs, inputs=inputs, device_inputs=2)
+
+
+def _indices(given: list[int | None], n: int, key: str, source: str) -> list[int]:
+    if all(i is None for i in given):
+        return list(range(len(given)))
+    if any(i is None for i in given):
+        raise ConfigError(source, key, "give index on every entry or on none")
+    idx = [int(i) - 1 for i in given if i is not None]
+    for k, i in enumerate(idx):
+        if not 0 <= i < n:
+            raise ConfigError(source, f"{key}[{k}].index", f"the device has 1..{n}")
+    if len(set(idx)) != len(idx):
+        raise ConfigError(source, key, "each device channel can be used once")
+    return idx

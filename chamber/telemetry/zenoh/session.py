@@ -22,7 +22,7 @@ Every session this project opens goes through ``config_dict`` / ``open_session``
   ``user`` and ``password``); ``dictionary_file``: the ``user:password`` lines a router
   checks incoming sessions against (``transport/auth/usrpwd/dictionary_file``).
 - ``access_control``: zenoh 1.x ACL (``enabled``, ``default_permission``, ``rules``,
-  ``subjects``, ``policies``), passed through as given (chamber.router builds it).
+  ``subjects``, ``policies``), passed through as given (chamber.telemetry.zenoh.router builds it).
 - ``tls``: certificate paths for ``tls/`` endpoints (``transport/link/tls``):
   ``root_ca_certificate``, ``listen_certificate``, ``listen_private_key``,
   ``connect_certificate``, ``connect_private_key``, ``enable_mtls``.
@@ -42,7 +42,7 @@ from typing import Any
 
 import zenoh
 
-from chamber import inputs
+from chamber.common import inputs
 
 MODES = ("peer", "client", "router")
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"

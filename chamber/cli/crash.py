@@ -1,4 +1,4 @@
-"""Crash reports: what `chamber` keeps of an exception no command expected (chamber.cli).
+"""Crash reports: what `chamber` keeps of an exception no command expected (chamber.cli.main).
 
 The user sees one line; the traceback goes to a file, so that a bug can be reported
 without running the command again under ``--debug``:

@@ -24,8 +24,8 @@ from typing import IO, Any
 
 import numpy as np
 
-from chamber import outputs
-from chamber.app import Built, Scenario, format_bytes, make_plant
+from chamber.common import outputs
+from chamber.compose.app import Built, Scenario, format_bytes, make_plant
 from chamber.config import ConfigError, LimitsSection
 from controllers.base import scalar_step
 from sim_plant.plant import DelayedLinearPlant

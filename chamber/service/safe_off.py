@@ -28,7 +28,8 @@ from typing import TextIO
 
 import numpy as np
 
-from chamber import app, hardware
+from chamber.compose import app
+from chamber.compose import drivers as hardware
 from chamber.config import ConfigError, LoopConfig
 from drivers.base import Driver, Vec
 
@@ -49,7 +50,7 @@ def build_target(cfg: LoopConfig, source: str) -> Target:
     """The driver the file's loop would use, built as `chamber run` builds it.
 
     The same steps as chamber.service.run up to its driver, through the same factory
-    (chamber.hardware; the scenario's disturbance and noise play no part in making
+    (chamber.compose.drivers; the scenario's disturbance and noise play no part in making
     outputs safe and are left out); nothing is opened.
     """
     built = app.build(cfg, source)

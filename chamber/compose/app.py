@@ -21,7 +21,7 @@ from chamber.config import (
     LoopConfig,
     ModelSection,
 )
-from chamber.safety import HeaterCheck, SafetyLimits
+from chamber.runtime.safety import HeaterCheck, SafetyLimits
 from controllers import analysis, carima, gpc, gpc_dtc, gpc_mr, pid, sdtc
 from controllers.base import Controller
 from controllers.decentralized import Decentralized
@@ -693,9 +693,9 @@ def build_scenario(cfg: LoopConfig, built: Built, source: str) -> Scenario:
         noise = NoiseSpec(p, sc.noise.variance, sc.noise.start, sc.noise.seed)
     scenario = Scenario(sc.duration, sp, q, noise)
     # Its simulation must fit limits (ticks, memory_mb), whichever command builds it, so
-    # that check-config and run refuse what simulate would. (chamber.simulation builds on
+    # that check-config and run refuse what simulate would. (chamber.compose.simulation builds on
     # this module, hence the import here.)
-    from chamber import simulation as simulate
+    from chamber.compose import simulation as simulate
 
     simulate.check(built, scenario, cfg.limits, source, csv=True)
     return scenario

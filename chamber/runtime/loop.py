@@ -55,8 +55,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from chamber.clock import Clock, StopSignal
-from chamber.safety import Alarm, Safety, SafetyLimits
+from chamber.runtime.clock import Clock, StopSignal
+from chamber.runtime.safety import Alarm, Safety, SafetyLimits
 from controllers.base import Controller
 from drivers.base import Driver, Reading
 
@@ -118,7 +118,7 @@ class RunSummary:
 
 
 class ProgramRunner(Protocol):
-    """What the loop needs of a set-point program (chamber.program)."""
+    """What the loop needs of a set-point program (chamber.runtime.program)."""
 
     def start(self, t: float, y: Vec, setpoint: Vec) -> None: ...
 
@@ -575,7 +575,7 @@ class Loop:
     # ------------------------------------------------------------------ commands
 
     def persistent_state(self) -> dict[str, Any]:
-        """What a restart needs to resume (see chamber.state)."""
+        """What a restart needs to resume (see chamber.runtime.state)."""
         with self.lock:
             sp = self._operator_sp if self._operator_sp is not None else self._r_last
             return {

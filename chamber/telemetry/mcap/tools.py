@@ -16,7 +16,7 @@ file (rerun without ``--recover``, mcap's SeekingReader), so
    metadata and attachments, plus a ``chamber.recovery`` metadata record saying where
    the source was cut and why.
 3. The new file gets a summary and footer, is written beside its final name and renamed
-   into place (chamber.outputs: an existing file that is no MCAP file is not replaced
+   into place (chamber.common.outputs: an existing file that is no MCAP file is not replaced
    without ``--force``), so an interrupted recovery leaves nothing half-written. The
    source is never modified.
 
@@ -37,9 +37,9 @@ from pathlib import Path
 from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
-from chamber import inputs, outputs
+from chamber.common import inputs, outputs
 from chamber.config import ConfigError
-from chamber.telemetry.mcap_sink import (
+from chamber.telemetry.mcap.sink import (
     MAGIC,
     RUN_METADATA,
     TOPIC_EVENTS,
@@ -116,7 +116,7 @@ def recover(
 ) -> Recovered:
     """Rewrite the complete records of ``path`` as a valid MCAP file (see the docstring).
 
-    The output (``out``, by default ``FILE-recovered.mcap``) follows chamber.outputs: an
+    The output (``out``, by default ``FILE-recovered.mcap``) follows chamber.common.outputs: an
     existing file that is no MCAP file is replaced only with ``force``.
     """
     src = Path(path)

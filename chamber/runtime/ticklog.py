@@ -18,7 +18,7 @@ import datetime as dt
 from pathlib import Path
 from typing import TextIO
 
-from chamber.loop import Tick
+from chamber.runtime.loop import Tick
 
 
 def columns(n_outputs: int, n_inputs: int) -> list[str]:

@@ -7,7 +7,7 @@ router, with ``--user`` and ``--password-file``), sends VALUE as the payload of 
 ``tls/`` endpoint, ``--tls-ca`` names the CA that signed the router's certificate, and
 ``--tls-cert`` with ``--tls-key`` this client's own for mutual TLS.
 
-VALUE is sent as typed: JSON or plain text, in the formats chamber.telemetry.zenoh_sink
+VALUE is sent as typed: JSON or plain text, in the formats chamber.telemetry.zenoh.sink
 documents (``25``, ``"[25, 30]"``, ``"manual 0.4"``, ``"start anneal"``; reset-alarm takes
 none). It is checked here first with the service's own rules, so that a typo is a usage
 error before anything is sent.
@@ -29,9 +29,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, TextIO
 
-from chamber import ids, inputs, zenoh_session
+from chamber.common import ids, inputs
 from chamber.telemetry import records
-from chamber.telemetry.zenoh_sink import VERBS, PayloadError, parse_command
+from chamber.telemetry.zenoh import session as zenoh_session
+from chamber.telemetry.zenoh.sink import VERBS, PayloadError, parse_command
 
 OK, REFUSED, USAGE, NO_ANSWER = 0, 1, 2, 3
 DEFAULT_TIMEOUT_S = 5.0

@@ -80,7 +80,7 @@ class StateWriter:
 
     A save that fails is counted (``errors``, ``last_error``) and, with ``report``, said:
     ``report(problem)`` after every failed save, ``report(None)`` after the first save
-    that works again (chamber.health; called on the writer's thread).
+    that works again (chamber.runtime.health; called on the writer's thread).
     """
 
     def __init__(

@@ -68,7 +68,7 @@ APPLICATION_ID = "chamber-dashboard"
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 LOOPBACK = "127.0.0.1"
 # What an .rrd file written by this rerun-sdk begins with: how `--save` tells a recording
-# it may replace from an unrelated file (chamber.outputs).
+# it may replace from an unrelated file (chamber.common.outputs).
 RRD_MAGIC = b"RRF2"
 # A local viewer that cannot open a window (no display, no GPU) binds its port and exits
 # within milliseconds; one still running after this long has its window.
@@ -95,7 +95,7 @@ SIGNALS = (
 DUTY_COLOURS = ((214, 39, 40), (148, 103, 189), (140, 86, 75), (227, 119, 194))
 LATENESS = ("now", "mean", "p99", "max")
 
-# Event kinds the loop emits (chamber.loop) and the level their log entry gets; the rest
+# Event kinds the loop emits (chamber.runtime.loop) and the level their log entry gets; the rest
 # (mode, command, …) are INFO.
 EVENT_LEVELS = {"alarm": "ERROR", "safe_failed": "CRITICAL", "bad_reading": "WARN"}
 
@@ -625,7 +625,9 @@ class Viewer:
             if _listening(port):
                 raise DashboardError(f"port {LOOPBACK}:{port} is in use")
         origins = [f"http://{host}:{web_port}" for host in (LOOPBACK, "localhost")]
-        sink = rr.GrpcServerSink(bind_ip=LOOPBACK, port=grpc_port, cors_allow_origin=origins)
+        # RelayServerSink since rerun 0.47, GrpcServerSink before
+        server_sink = getattr(rr, "RelayServerSink", None) or rr.GrpcServerSink
+        sink = server_sink(bind_ip=LOOPBACK, port=grpc_port, cors_allow_origin=origins)
         self.rec.set_sinks(sink)
         # The page: rerun's web viewer, also on loopback only. `rr.serve_web_viewer` would
         # bind every interface, so it runs as `rerun --serve-web --bind`.
@@ -745,12 +747,12 @@ def zenoh_config(endpoints: Sequence[str], mode: str = "peer") -> Any:
 
 
 def open_session(endpoints: Sequence[str], mode: str = "peer") -> Any:
-    """The project's session factory (chamber.zenoh_session) when present, else a plain
+    """The project's session factory (chamber.telemetry.zenoh.session) when present, else a plain
     zenoh session configured by ``zenoh_config``; DashboardError when it cannot open."""
     import zenoh
 
     try:
-        zs = importlib.import_module("chamber.zenoh_session")
+        zs = importlib.import_module("chamber.telemetry.zenoh.session")
     except ImportError:
         zs = None
     try:
@@ -862,16 +864,16 @@ def run_live(
 
 
 def mcap_records(path: str | Path) -> Iterator[dict[str, Any]]:
-    """The payloads of an MCAP log, read by ``chamber.telemetry.mcap_sink.iter_records``.
+    """The payloads of an MCAP log, read by ``chamber.telemetry.mcap.sink.iter_records``.
 
     The reader is looked up when called (not at import), so that the dashboard works
     without the MCAP sink, and a missing one is reported before anything is written.
     """
     try:
-        mcap_sink = importlib.import_module("chamber.telemetry.mcap_sink")
+        mcap_sink = importlib.import_module("chamber.telemetry.mcap.sink")
     except ImportError as exc:
         raise DashboardError(
-            f"{path}: reading MCAP logs needs chamber.telemetry.mcap_sink"
+            f"{path}: reading MCAP logs needs chamber.telemetry.mcap.sink"
         ) from exc
     iter_records: Callable[[str | Path], Iterable[dict[str, Any]]] = mcap_sink.iter_records
     records = iter(iter_records(path))

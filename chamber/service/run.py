@@ -20,9 +20,9 @@ stopping raises KeyboardInterrupt (the outputs are made safe on that path too).
 Without a [scenario] the set-point holds the first valid measurement until an operator
 sets one: starting the service moves nothing.
 
-Output: a header and one line a tick on stdout (chamber.console); a one-line summary on
+Output: a header and one line a tick on stdout (chamber.service.console); a one-line summary on
 stderr at the end. With ``--log-dir DIR`` (or ``[service] log_dir``, relative to the
-working directory) a CSV tick log is written there (chamber.ticklog).
+working directory) a CSV tick log is written there (chamber.runtime.ticklog).
 
 Start-up, in order: ``check`` (the config, the flags, the state file's and the logs'
 directories, the telemetry endpoints and credentials: one-line ConfigError, exit 2; it is
@@ -32,11 +32,11 @@ dashboard. The device goes first, rather than the logs being made lazily at the 
 tick, so that a start that fails on its device leaves nothing at all behind: no empty
 log, no zenoh session announcing a chamber that never ran, no dashboard process. A
 device that is not there (no port, no NI-DAQmx, no such device) is exit 2, one that is
-there but fails exit 1, each one line naming the config key (chamber.startup).
+there but fails exit 1, each one line naming the config key (chamber.service.startup).
 
 At run time, whatever fails without stopping the loop (a telemetry port already taken, a
 router that is down, a full disk under the logs, a state file that cannot be saved) is a
-fault in one registry (chamber.health): a warning line when it starts, repeated at most
+fault in one registry (chamber.runtime.health): a warning line when it starts, repeated at most
 once a minute while it lasts, a line when it clears, and the failing sources in the
 status payload's ``faults`` and in the systemd status line.
 """
@@ -62,25 +62,27 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from chamber import app, program, startup
-from chamber.clock import Clock, MonotonicClock, ScaledClock, StopSignal, VirtualClock
+from chamber.compose import app
 from chamber.config import ConfigError, LoopConfig
-from chamber.console import TickPrinter, banner
-from chamber.health import Health
-from chamber.loop import Loop, LoopFault, ProgramRunner, State, Tick
-from chamber.safety import Safety
-from chamber.sdnotify import Notifier, WatchdogGate
-from chamber.state import (
+from chamber.runtime import program
+from chamber.runtime.clock import Clock, MonotonicClock, ScaledClock, StopSignal, VirtualClock
+from chamber.runtime.health import Health
+from chamber.runtime.loop import Loop, LoopFault, ProgramRunner, State, Tick
+from chamber.runtime.safety import Safety
+from chamber.runtime.sdnotify import Notifier, WatchdogGate
+from chamber.runtime.state import (
     PowerFailPolicy,
     StartDecision,
     StateStore,
     StateWriter,
     decide_start,
 )
+from chamber.runtime.ticklog import TickLog
+from chamber.service import startup
+from chamber.service.console import TickPrinter, banner
 from chamber.telemetry import records
 from chamber.telemetry.bus import Bus, Item, Sink
-from chamber.telemetry.mcap_sink import McapSink
-from chamber.ticklog import TickLog
+from chamber.telemetry.mcap.sink import McapSink
 from drivers.base import Driver
 from drivers.faults import DriverFault
 
@@ -121,7 +123,7 @@ def options(
     cfg: LoopConfig, args: argparse.Namespace, demo: bool = False, source: str = "<config>"
 ) -> RunOptions:
     """Validate the flags; every problem is a one-line ConfigError naming the flag."""
-    from chamber import ids
+    from chamber.common import ids
 
     speed = _positive("--speed", getattr(args, "speed", None))
     if speed is None and demo:
@@ -215,7 +217,7 @@ def make_bus(
         return loop_ref[0].command(verb, value)
 
     if telemetry and tel.zenoh:
-        from chamber.telemetry.zenoh_sink import ZenohSink
+        from chamber.telemetry.zenoh.sink import ZenohSink
 
         sinks.append(
             ZenohSink(
@@ -301,7 +303,7 @@ def dashboard_kind(args: argparse.Namespace) -> str:
 
 def status_line(tick: Tick, unit: str, faults: Sequence[str] = ()) -> str:
     """One line for `systemctl status`: the mode, the time, r, y, u, any alarms and any
-    runtime faults (chamber.health's sources)."""
+    runtime faults (chamber.runtime.health's sources)."""
 
     def vec(v: np.ndarray) -> str:
         return ", ".join(f"{x:.4g}" for x in np.asarray(v).reshape(-1))
@@ -368,7 +370,7 @@ def compose(
 ) -> Composed:
     """The file's loop: model, controllers, driver, safety, programs, set-point limits.
 
-    ``decision`` is the power-fail decision (chamber.state); without one the loop starts
+    ``decision`` is the power-fail decision (chamber.runtime.state); without one the loop starts
     in the configured start mode. ``wrap_driver`` puts an adapter around the driver (a
     benchmark's timing probe). The one place the service's loop is put together: the
     service, its tests and the benchmarks all go through here.
@@ -388,7 +390,7 @@ def compose(
     start_alarm = decision.alarm
     if decision.mode == "safe" and start_alarm is None:
         start_alarm = "the service restarted while SAFE; reset the alarm to resume"
-    from chamber import hardware  # the one driver factory; real drivers load lazily
+    from chamber.compose import drivers as hardware  # the one driver factory; drivers load lazily
 
     device = hardware.make_driver(cfg, built, parts, scenario, source)
     driver = device if wrap_driver is None else wrap_driver(device)
@@ -447,7 +449,7 @@ def check(
     The flags (``options``), the saved state and the power-fail decision (read, never
     written), the loop (``compose``: model, controllers, programs, set-point limits,
     safety, the driver built but not opened) and what the service will write to or
-    listen on (chamber.startup.check_outputs). `chamber check-config` is this call with
+    listen on (chamber.service.startup.check_outputs). `chamber check-config` is this call with
     a virtual clock and nothing after it, so the two cannot disagree. Raises a one-line
     ConfigError; prints nothing (the state file's warning is ``store.warning``).
     """
@@ -469,7 +471,7 @@ def check_config(
     cfg: LoopConfig, source: str, args: argparse.Namespace, *, probe: bool = False
 ) -> list[str]:
     """`chamber check-config`: ``check`` on a virtual clock, and with ``probe`` the
-    driver's one-line probe (chamber.startup.probe). The lines to print."""
+    driver's one-line probe (chamber.service.startup.probe). The lines to print."""
     comp = check(cfg, source, args, clock=VirtualClock()).comp
     built, parts = comp.built, comp.parts
     lines = [
@@ -482,7 +484,7 @@ def check_config(
     return lines
 
 
-# What each runtime fault costs, said with its warning lines (chamber.health).
+# What each runtime fault costs, said with its warning lines (chamber.runtime.health).
 FAULT_EFFECTS = {
     "telemetry.zenoh": "no telemetry, status or operator commands over zenoh until it clears",
     "telemetry.mcap": "the MCAP log misses what comes meanwhile",

@@ -15,7 +15,7 @@ from typing import TextIO
 import numpy as np
 
 from chamber.config import LoopConfig, ModelSection
-from chamber.loop import Tick
+from chamber.runtime.loop import Tick
 
 _W = 10  # width of a signal column
 _WU = 8  # width of an input column

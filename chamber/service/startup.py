@@ -10,13 +10,13 @@ to or listen on but cannot, because of the configuration or the machine's setup:
 - the log directory (``--log-dir`` or ``service.log_dir``): unable to take a new file
   when it exists; when it does not (`run` creates it), its nearest existing ancestor not
   a directory or unable to take one;
-- ``[telemetry]`` with zenoh on: an endpoint that is no endpoint (chamber.zenoh_session
+- ``[telemetry]`` with zenoh on: an endpoint that is no endpoint (chamber.telemetry.zenoh.session
   ``check_endpoint``: protocol, host, port), a client without one to connect to, an auth
   user or password file that cannot be used.
 
 What may come and go while the service runs (a port another process holds, a router that
 is down, a full disk) is not a configuration problem: the service starts and reports it
-as a runtime fault (chamber.health).
+as a runtime fault (chamber.runtime.health).
 
 ``open_failed`` turns a driver that could not be opened into one line: a ConfigError
 (exit 2) when the device is not there at all (``DeviceMissing``: no such port, not a
@@ -31,18 +31,19 @@ import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
 
-from chamber import hardware, zenoh_session
+from chamber.compose import drivers as hardware
 from chamber.config import ConfigError, LoopConfig
+from chamber.telemetry.zenoh import session as zenoh_session
 from drivers.base import Driver, Probe
 from drivers.faults import DeviceMissing, DriverFault
 
 if TYPE_CHECKING:
-    from chamber.service import RunOptions
+    from chamber.service.run import RunOptions
 
 
 def driver_key(cfg: LoopConfig) -> str:
     """The config key that names the device: what a device error is reported under
-    (the driver factory's, chamber.hardware ``DRIVERS``)."""
+    (the driver factory's, chamber.compose.drivers ``DRIVERS``)."""
     return hardware.device_key(cfg)
 
 
@@ -83,7 +84,7 @@ def _check_state_file(raw: str, source: str) -> None:
 
 
 def _log_dir_error(flag: str, source: str, problem: str) -> ConfigError:
-    # As chamber.service names the log directory: by its flag, or by its key in the file.
+    # As chamber.service.run names the log directory: by its flag, or by its key in the file.
     if flag == "--log-dir":
         return ConfigError(flag, "", problem)
     return ConfigError(source, flag, problem)
@@ -113,7 +114,7 @@ def _check_telemetry(cfg: LoopConfig, source: str) -> None:
     tel = cfg.telemetry
     if not tel.zenoh:
         return
-    if tel.mode != "client":  # a client never listens (chamber.zenoh_session)
+    if tel.mode != "client":  # a client never listens (chamber.telemetry.zenoh.session)
         for i, ep in enumerate(tel.listen):
             problem = zenoh_session.check_endpoint(ep, listen=True)
             if problem is not None:

@@ -73,7 +73,7 @@ raised to the bus, which counts it too and carries on. The file it happened in i
 abandoned without a summary — recoverable with ``chamber log recover`` — or deleted when
 it held no tick or event yet; the next item starts a new file, so logging resumes by
 itself once the disk has room again. ``fault`` names the failure until then (the
-telemetry bus reports it to chamber.health: a warning, and a line when it clears).
+telemetry bus reports it to chamber.runtime.health: a warning, and a line when it clears).
 """
 
 from __future__ import annotations
@@ -113,7 +113,7 @@ from mcap.stream_reader import breakup_chunk
 
 from chamber.telemetry import records
 from chamber.telemetry.bus import Item
-from chamber.telemetry.proto import (
+from chamber.telemetry.mcap.proto import (
     LOG_DESCRIPTOR_SET,
     LOG_SCHEMA,
     TICK_DESCRIPTOR_SET,
@@ -123,7 +123,7 @@ from chamber.telemetry.proto import (
 )
 
 MAGIC = b"\x89MCAP0\r\n"
-LIBRARY = "chamber.telemetry.mcap_sink"
+LIBRARY = "chamber.telemetry.mcap_sink"  # written into every file: kept as published
 
 TOPIC_TELEMETRY = "/telemetry"
 TOPIC_EVENTS = "/events"
@@ -140,7 +140,7 @@ EVENT_LEVELS = {
     "alarm": Log.ERROR,
     "safe_failed": Log.FATAL,
     "bad_reading": Log.WARNING,
-    "faults": Log.WARNING,  # the service's runtime faults changed (chamber.health)
+    "faults": Log.WARNING,  # the service's runtime faults changed (chamber.runtime.health)
 }
 
 _NAN = float("nan")

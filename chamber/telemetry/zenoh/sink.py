@@ -62,7 +62,7 @@ use, a router refuses the credentials), ``open`` records the reason in ``error``
 raises, so the bus counts it; ``write`` then publishes nothing, and tries to open the
 session again at most every ``reopen_after_s`` (wall time) until it opens, while the
 service runs on without zenoh. ``fault`` (read by the telemetry bus, which reports it to
-chamber.health) names the problem while it lasts: the session is not open, the status
+chamber.runtime.health) names the problem while it lasts: the session is not open, the status
 heartbeat failed, or replies to queries failed within the last ``CALLBACK_FAULT_S``.
 The status payload carries the service's ``faults`` list (empty when all is well).
 """
@@ -81,11 +81,11 @@ from typing import Any, Protocol
 
 import zenoh
 
-from chamber import zenoh_session
 from chamber.config import TelemetrySection
 from chamber.telemetry import records
 from chamber.telemetry.bus import Item
-from chamber.zenoh_session import UsrPwd
+from chamber.telemetry.zenoh import session as zenoh_session
+from chamber.telemetry.zenoh.session import UsrPwd
 
 VERBS = ("setpoint", "mode", "controller", "program", "reset-alarm")
 MAX_PAYLOAD = 4096  # bytes

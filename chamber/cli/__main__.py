@@ -1,0 +1,7 @@
+"""``python -m chamber.cli``: the ``chamber`` command."""
+
+import sys
+
+from chamber.cli.main import main
+
+sys.exit(main())

@@ -1,0 +1,1 @@
+"""Helpers every layer may use: the one-line error, ids, input and output files."""

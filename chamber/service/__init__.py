@@ -1,0 +1,1 @@
+"""The running service: start-up checks, the composed loop, its sinks, signals and exit."""

@@ -1,0 +1,1 @@
+"""Telemetry in MCAP files: the writer, the reader and the log tools."""

@@ -1,0 +1,1 @@
+"""Telemetry over zenoh: the session, the service's sink, the router and the client."""

@@ -1,0 +1,1 @@
+"""The operator's views: the rerun dashboard (live and replayed)."""
