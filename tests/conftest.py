@@ -5,7 +5,7 @@ from collections.abc import Iterator
 
 import pytest
 
-pytest_plugins = ["hw_options"]
+pytest_plugins = ["support.hw_options"]
 
 
 @pytest.fixture(autouse=True, scope="session")
