@@ -433,7 +433,8 @@ def test_csv_in_missing_directory_exit_2(
     csv = tmp_path / "no" / "such" / "out.csv"
     assert cli.main(["simulate", str(cfg), "--json", "--csv", str(csv)]) == 2
     cap = capsys.readouterr()
-    # chamber.common.outputs names the flag and the missing directory (tests/chamber/ui/test_dashboard.py).
+    # chamber.common.outputs names the flag and the missing directory
+    # (tests/chamber/ui/test_dashboard.py).
     _assert_one_error_line(cap.err, cap.out, csv.parent, ("--csv", "does not exist"))
     assert not (tmp_path / "no").exists()
 
