@@ -26,6 +26,7 @@ from pydantic import (
 
 from chamber.common import ids, inputs
 from chamber.common.errors import ConfigError
+from chamber.common.units import SECONDS_PER_UNIT
 from chamber.runtime import program
 from chamber.runtime.safety import setpoint_problem
 
@@ -835,7 +836,7 @@ class LoopConfig(_Strict):
 
     @property
     def seconds_per_unit(self) -> float:
-        return 60.0 if self.time_unit == "min" else 1.0
+        return SECONDS_PER_UNIT[self.time_unit]
 
 
 def _key(loc: tuple[int | str, ...]) -> str:

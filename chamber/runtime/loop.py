@@ -55,6 +55,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from chamber.common.jsonready import jsonready
 from chamber.runtime.clock import Clock, StopSignal
 from chamber.runtime.safety import Alarm, Safety, SafetyLimits
 from controllers.base import Controller
@@ -599,7 +600,7 @@ class Loop:
             except (TypeError, ValueError, ArithmeticError) as exc:
                 return False, f"{verb}: {exc}"
             self._event(
-                "command", {"verb": verb, "value": _jsonable(value), "ok": ok, "reply": msg}
+                "command", {"verb": verb, "value": jsonready(value), "ok": ok, "reply": msg}
             )
             return ok, msg
 
@@ -716,14 +717,6 @@ class Loop:
             self._enter(State.MONITOR, self._y_last, self._t_last)
             return True, "alarms reset; mode monitor"
         return ok, why
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, float) and not math.isfinite(value):
-        return str(value)
-    return value
 
 
 _COMMANDS: dict[str, Callable[[Loop, Any], tuple[bool, str]]] = {

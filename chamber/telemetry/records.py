@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from chamber.common.jsonready import jsonready
 from chamber.runtime.loop import Tick
 
 TELEMETRY_SCHEMA = "chamber.telemetry/1"
@@ -113,28 +114,12 @@ def event(meta: Meta, kind: str, data: Mapping[str, Any]) -> dict[str, Any]:
         "id": meta.chamber_id,
         "wall_time": time.time(),
         "kind": kind,
-        "data": _jsonable(data),
+        "data": jsonready(data),
     }
 
 
 def reply(verb: str, ok: bool, message: str) -> dict[str, Any]:
     return {"schema": REPLY_SCHEMA, "verb": verb, "ok": ok, "message": message}
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, Mapping):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _vec(x)
-    if isinstance(x, float | np.floating):
-        return _num(float(x))
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, np.bool_):
-        return bool(x)
-    return x
 
 
 __all__ = [

@@ -57,6 +57,7 @@ from typing import Any, Literal
 import rerun as rr
 import rerun.blueprint as rrb
 
+from chamber.common.units import SECONDS_PER_UNIT
 from chamber.telemetry.records import (
     CONFIG_SCHEMA,
     EVENT_SCHEMA,
@@ -79,7 +80,6 @@ PLANT_TIME = "plant_time"
 TICK = "tick"
 WALL_TIME = "wall_time"
 
-SECONDS_PER_UNIT = {"s": 1.0, "min": 60.0, "h": 3600.0}
 
 # In lifecycle order (docs/architecture.md: IDLE → MONITOR → RUN → SAFE; MANUAL beside RUN).
 MODE_CODES = {"idle": 0, "monitor": 1, "run": 2, "manual": 3, "safe": 4}

@@ -111,6 +111,7 @@ from mcap.records import (
 )
 from mcap.stream_reader import breakup_chunk
 
+from chamber.common.units import SECONDS_PER_UNIT
 from chamber.telemetry import records
 from chamber.telemetry.bus import Item
 from chamber.telemetry.mcap.proto import (
@@ -133,7 +134,6 @@ CONFIG_METADATA = "chamber.config"
 CONFIG_JSON_SCHEMA = {"type": "object", "title": records.CONFIG_SCHEMA}
 
 MIB = 1024 * 1024
-SECONDS_PER_UNIT = {"s": 1.0, "min": 60.0}
 
 # foxglove.Log levels for the loop's event kinds; any other kind is INFO.
 EVENT_LEVELS = {

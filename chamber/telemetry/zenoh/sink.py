@@ -81,6 +81,7 @@ from typing import Any, Protocol
 
 import zenoh
 
+from chamber.common.jsonready import jsonready
 from chamber.config import TelemetrySection
 from chamber.telemetry import records
 from chamber.telemetry.bus import Item
@@ -328,31 +329,13 @@ def answer(verb: str, raw: bytes, handler: CommandHandler) -> tuple[bool, str]:
 # ---------------------------------------------------------------------- the sink
 
 
-def _clean(x: Any) -> Any:
-    """JSON-ready: NaN and infinities become null, numpy scalars and arrays plain Python."""
-    if isinstance(x, Mapping):
-        return {str(k): _clean(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_clean(v) for v in x]
-    if isinstance(x, bool | str | None):
-        return x
-    if isinstance(x, int):
-        return x
-    tolist = getattr(x, "tolist", None)  # numpy scalars and arrays
-    if tolist is not None:
-        return _clean(tolist())
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    return str(x)
-
-
 def _dumps(obj: Mapping[str, Any]) -> bytes:
     # The payloads are JSON-ready already (records.py maps NaN to null); the cleaning pass,
     # two thirds of the cost, is for the odd value that is not.
     try:
         return json.dumps(obj, allow_nan=False).encode("utf-8")
     except (TypeError, ValueError):
-        return json.dumps(_clean(obj), allow_nan=False).encode("utf-8")
+        return json.dumps(jsonready(obj), allow_nan=False).encode("utf-8")
 
 
 class ZenohSink:
