@@ -1,90 +1,12 @@
 """The chamber interface board's framed, checksummed line protocol, and its driver.
 
-Protocol ("CHB protocol", version 1)
-====================================
-
-Link: 115200 baud, 8N1, no flow control. The host sends one request frame and waits for
-exactly one reply frame; the board never sends anything unprompted.
-
-Frame::
-
-    $<BODY>*<HH>\\r\\n        BODY = <CMD>[,<FIELD>]...
-
-* ``$`` starts a frame; ``<CMD>`` is 2 or 3 upper-case letters; fields are separated by
-  ``,`` and consist of printable ASCII (0x20..0x7E) other than ``$``, ``*`` and ``,``.
-* ``<HH>`` is the XOR of every byte of BODY (the bytes strictly between ``$`` and
-  ``*``), written as two hexadecimal digits, upper case when sent (either case is
-  accepted). Example: ``$RD*`` has BODY ``RD``, 0x52 ^ 0x44 = 0x16, so the frame is
-  ``$RD*16\\r\\n``.
-* A frame ends with ``\\r\\n`` (a bare ``\\n`` is accepted) and is at most 82 bytes from
-  ``$`` to ``\\n``.
-* A receiver resynchronises on ``$``: bytes before the last ``$`` of a line are line noise
-  (counted, then dropped), and the frame from that ``$`` on is judged by itself.
-
-Requests (host -> board) and their replies (board -> host):
-
-* ``$ID*HH`` -> ``$ID,<model>,<firmware>,<proto>,<wd_s>*HH``: identify. ``proto`` is the
-  protocol version, ``1``; ``wd_s`` the board's watchdog period in s (``0`` = none).
-* ``$RD*HH`` -> ``$RD,<seq>,<temp_c>,<rh_pct>*HH``: read the sensors.
-* ``$SD,<h>,<w>*HH`` -> ``$SD,<h_applied>,<w_applied>*HH``: set the heater and humidifier
-  duties; the reply is what the board applied.
-* ``$OFF*HH`` -> ``$OFF,0.0000,0.0000*HH``: both outputs off (the safe state).
-* any request the board refuses -> ``$ER,<code>,<text>*HH``.
-
-An example session, checksums included::
-
-    host  $ID*0D                      board  $ID,CHB-1,2.1.0,1,5*6F
-    host  $OFF*4F                     board  $OFF,0.0000,0.0000*4F
-    host  $RD*16                      board  $RD,42,23.50,41.25*3A
-    host  $SD,1.3,0.2500*22           board  $SD,1.0000,0.2500*11
-    host  $XX*00                      board  $ER,2,unknown command*0A
-    host  $RD*17   (corrupted)        board  $ER,1,checksum*2B
-
-Fields:
-
-* ``seq``: decimal 0..65535. The board makes a fresh acquisition for every RD and numbers
-  it one more than the last (mod 65536), so a reply whose ``seq`` equals the previous
-  reply's is stale data (a stuck acquisition), not a new sample.
-* ``temp_c``: chamber temperature in °C, decimal with 2 places, -40.00..150.00.
-* ``rh_pct``: relative humidity in %RH, decimal with 2 places, 0.00..100.00.
-* ``h``, ``w``: duty cycles, decimal in 0..1 with up to 4 places. The board clamps to 0..1
-  and replies with what it applied, 4 places. A value that is not a finite number is
-  refused (ER 3) and the outputs are left as they were.
-* ER codes: 1 checksum mismatch, 2 unknown command, 3 bad argument (count or value),
-  4 sensor failure (RD only), 5 malformed frame. ``text`` is a short description.
-
-Board behaviour: outputs are 0 at power-up; ID does not change them; every frame the board
-accepts (valid checksum, known command) restarts its watchdog, and when ``wd_s`` passes
-without one it sets both outputs to 0. Lines without a ``$`` are ignored; every line with
-one gets exactly one reply.
-
-Driver
-======
-
-``FramedBoardDriver`` has inputs [heater_duty, humidifier_duty] (0..1) and outputs
-[temp_c, rh_pct]. Every reply is validated before use: a bad checksum, garbage (no frame,
-non-ASCII, bad syntax), a partial frame (no terminator within ``reply_timeout_s``), a
-reply of the wrong type, an out-of-range or malformed field, a stale ``seq`` and an ER
-reply are each rejected and counted by kind in ``errors.counts`` (``checksum``,
-``garbage``, ``partial``, ``timeout``, ``wrong_type``, ``bad_field``, ``stale``,
-``device_error``); none is ever parsed as data. Noise before a valid frame on the same
-line is counted as ``garbage`` and the frame is used. After a rejected reply or a timeout
-the request is sent again (input flushed first); ``bad_frame_limit`` consecutive bad
-frames fail the exchange: ``read`` returns ``Reading(ok=False)``, ``write`` returns the
-last duties the board confirmed. ``fault_after`` failed exchanges in a row raise
-``DriverFault`` (after ``safe()``). Worst case, ``read`` or ``write`` blocks for
-``bad_frame_limit`` · ``reply_timeout_s``, plus one reconnect attempt (ID and OFF, one
-``reply_timeout_s`` each) when one is due.
-
-``open`` sends ID until a valid ID frame arrives or ``handshake_timeout_s`` is spent (line
-noise, a bad checksum either way and silence are retried); a reply that is readable text
-but not an ID frame (another device on the port), an ER reply or a protocol version other
-than 1 fails at once with a ``HandshakeError`` naming the port. Then it sends OFF. An I/O
-error closes the port and gives ``ok=False``; reconnects follow per ``ReconnectPolicy`` in
-the loop's ``now``, then ``DriverFault``. While the link is down ``write`` returns 0 (the
-board's watchdog turns its outputs off). ``safe`` sends OFF (retrying within
-``bad_frame_limit``) and swallows and records any failure; ``close`` is ``safe`` then
-closing the port.
+The protocol ("CHB protocol", version 1: ``$BODY*HH\\r\\n`` frames with an XOR checksum,
+ID/RD/SD/OFF requests, ER replies) and the driver's guarantees are specified in
+docs/protocols.md §1; this module is that text in code. Every reply is validated before
+use and each rejection is counted by kind (``checksum``, ``garbage``, ``partial``,
+``timeout``, ``wrong_type``, ``bad_field``, ``stale``, ``device_error``); none is ever
+parsed as data. A call blocks for at most ``bad_frame_limit`` · ``reply_timeout_s``, plus
+one reconnect attempt when one is due.
 """
 
 from __future__ import annotations

@@ -1,57 +1,11 @@
 """The TCLab kit (Arduino + two heaters + two thermistors) behind the Driver protocol.
 
-Protocol, as implemented by the TCLab firmware (github.com/jckantor/TCLab-sketch) and used
-by the ``tclab`` package (tclab/tclab.py, version 1.0.0): 115200 baud, 8N1. The host sends
-a command and an optional argument separated by one space, ended by ``\\r\\n`` (the
-firmware ends a command at either ``\\r`` or ``\\n`` and ignores the empty one between
-them); every non-empty command is answered by exactly one line ended by ``\\r\\n``
-(Arduino ``Serial.println``). Numbers are printed by Arduino's ``String(float)``: two
-decimals in firmware 1.x ("25.10"), three in 2.x.
-
-    VER        -> "TCLab Firmware 1.4.3 Arduino Uno"   (the handshake)
-    T1, T2     -> temperature in °C, e.g. "25.10"
-    Q1 p, Q2 p -> heater p % of its limit, clipped by the firmware to 0..100; replies
-                  the value applied, e.g. "Q1 50.00" -> "50.00"
-    R1, R2     -> the heater value in force
-    X          -> both heaters off; "Stop" (1.4.2 and later) or "X" (earlier)
-    anything else -> both heaters off, and the command echoed back
-
-Mapping. The chamber's inputs are the two heater duties 0..1; a request is clamped to that
-range (NaN -> 0) and sent as percent with the firmware's 0.01 % resolution; ``write``
-returns the duty the firmware reports it applied (its echo / 100). The outputs are
-[T1, T2] in °C.
-
-Handshake. ``open`` sends VER until a line starting "TCLab Firmware" comes back or
-``handshake_timeout_s`` is spent. Opening the port restarts an Arduino Uno, whose
-bootloader ignores the first second or two, hence the default of 3 s and the repeated
-VER. A reply that is a fragment of "VER" (the firmware echoing the part of a command it
-caught while starting) is retried; any other reply means some other device answers on
-that port and ``open`` fails at once with a ``HandshakeError`` naming the port. Both
-heaters are then set to 0.
-
-Bounded calls. Every reply is awaited for at most ``reply_timeout_s``; a command whose
-reply is missing, partial or not a number is re-sent, up to ``bad_reply_limit`` times in
-all, after which that exchange fails (``read`` returns ``Reading(ok=False)`` without
-trying the second channel; ``write`` keeps the last confirmed value for that heater).
-``fault_after`` failed exchanges in a row raise ``DriverFault`` after ``safe()``.
-Worst case, a call blocks for 2 · bad_reply_limit · reply_timeout_s, plus one reconnect
-attempt when one is due (VER, Q1 0 and Q2 0, one reply_timeout_s each).
-
-A garbled command is an unknown command to the firmware, which then turns both heaters
-off; so when a write meets a reply that is not a number, the driver reads R1 and R2 back
-and returns what they report (0 if they are garbled too). A garbled T1 or T2 in ``read``
-may switch the heaters off until the loop's next ``write`` restores them.
-
-Unplug. An I/O error (``serial.SerialException``, ``OSError``) closes the port and makes
-the reading ``ok=False``; reconnect attempts follow on later calls per
-``ReconnectPolicy`` (seconds; ``time_unit_s`` seconds per unit of the ``now`` the loop
-passes), and when they are spent the driver
-raises ``DriverFault``. While the link is down ``write`` returns 0: an unplugged kit has
-no USB power and a re-opened one restarts with its heaters off.
-
-``safe`` sends X (one line turns both heaters off, and so does any garbled command) and
-swallows and records any failure; it never re-opens a closed port. ``close`` is
-``safe`` then closing the port.
+The firmware's line protocol (VER, T1/T2, Q1/Q2, R1/R2, X) and the driver's mapping,
+handshake, bounds and unplug behaviour are in docs/protocols.md §2. In short: inputs are
+the two heater duties 0..1 (sent as percent), outputs [T1, T2] in °C; a call blocks for at
+most 2 · ``bad_reply_limit`` · ``reply_timeout_s`` plus one reconnect attempt; a garbled
+command turns the firmware's heaters off, so a write that meets a bad reply reads R1/R2
+back and returns what they report.
 """
 
 from __future__ import annotations
