@@ -73,8 +73,8 @@ from chamber.service import run as service
 from chamber.service.console import TickPrinter
 from chamber.telemetry import records
 from chamber.telemetry.bus import Bus, Item
-from chamber.telemetry.mcap import sink as mcap_sink
-from chamber.telemetry.mcap.sink import McapSink
+from chamber.telemetry.mcap import codec as mcap_sink
+from chamber.telemetry.mcap.writer import McapSink
 from chamber.telemetry.zenoh import router
 from chamber.telemetry.zenoh import session as zenoh_session
 from chamber.telemetry.zenoh import sink as zenoh_sink

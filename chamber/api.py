@@ -6,13 +6,15 @@
     d = chamber.design(cfg)                          # the designed controller
     d.info["kr"]                                     # what `chamber design --json` prints
     res = chamber.simulate(cfg)                      # the scenario (docs/contract.md §3)
-    res.metrics["ise"], res.t, res.y, res.u          # what `chamber simulate --json` prints
+    res.metrics["ise"]                               # what `chamber simulate --json` prints
+    res.t, res.y, res.u                              # the columns of `simulate --csv`
     svc = chamber.build_service(cfg)                 # the loop `chamber run` would run
     svc.loop.run(10.0)                               # ... here on a virtual clock
 
-Every function takes a loaded config or a path; errors are the command line's one-line
-``ConfigError`` (``str(exc)`` names the file, the key and the problem). The command line
-is a thin layer over these functions.
+``load`` and ``loads`` give a validated config; the others take one or a path. Errors are
+the command line's one-line ``ConfigError`` (``str(exc)`` names the file, the key and the
+problem). `chamber design` and `chamber simulate` print what these functions return, and
+every command that takes a config file reads it with ``load``.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from __future__ import annotations
 import argparse
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, overload
 
 import numpy as np
 
@@ -84,6 +86,28 @@ def design(config: ConfigLike) -> Design:
     return Design(app.build(src.config, src.source))
 
 
+class _Ticks:
+    """One per-tick array of a kept run: ``Result.y`` is the run's ``y``. Reading it from a
+    streamed run is a ValueError."""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    @overload
+    def __get__(self, result: None, owner: type) -> _Ticks: ...
+
+    @overload
+    def __get__(self, result: Result, owner: type | None = None) -> np.ndarray: ...
+
+    def __get__(self, result: Result | None, owner: type | None = None) -> np.ndarray | _Ticks:
+        if result is None:  # looked up on the class
+            return self
+        if result.data is None:
+            raise ValueError("this run was streamed: its ticks were not kept")
+        column: np.ndarray = getattr(result.data, self.name)
+        return column
+
+
 @dataclass(frozen=True)
 class Result:
     """A simulated scenario: the metrics of `chamber simulate --json` and, unless the run
@@ -92,30 +116,11 @@ class Result:
     metrics: dict[str, Any]
     data: _sim.SimResult | None = field(default=None, repr=False)
 
-    def _need(self) -> _sim.SimResult:
-        if self.data is None:
-            raise ValueError("this run was streamed: its ticks were not kept")
-        return self.data
-
-    @property
-    def t(self) -> np.ndarray:
-        return self._need().t
-
-    @property
-    def r(self) -> np.ndarray:
-        return self._need().r
-
-    @property
-    def y(self) -> np.ndarray:
-        return self._need().y
-
-    @property
-    def ym(self) -> np.ndarray:
-        return self._need().ym
-
-    @property
-    def u(self) -> np.ndarray:
-        return self._need().u
+    t = _Ticks()
+    r = _Ticks()
+    y = _Ticks()
+    ym = _Ticks()
+    u = _Ticks()
 
 
 def simulate(config: ConfigLike, *, csv: IO[str] | None = None, keep: bool = True) -> Result:
@@ -141,7 +146,8 @@ def simulate(config: ConfigLike, *, csv: IO[str] | None = None, keep: bool = Tru
 def build_service(config: ConfigLike, *, clock: Clock | None = None, **kwargs: Any) -> Any:
     """The loop `chamber run` would run, composed but not started: ``.loop``, ``.driver``,
     ``.built`` (chamber.service.run.Composed). On a virtual clock unless one is given; more
-    keywords go to ``chamber.service.run.compose`` (``on_tick``, ``stop``, ...)."""
+    keywords go to ``chamber.service.run.check`` (``on_tick``, ``on_event``, ``stop``,
+    ``telemetry``)."""
     from chamber.service import run as service
 
     src = _resolve(config)

@@ -160,23 +160,6 @@ def v(d: GpcDtcDesign) -> TfMatrix:
     )
 
 
-def closed_loop_poles(d: GpcDtcDesign) -> Array:
-    """Eigenvalues of A - B K_F: the nominal closed loop's poles, largest first.
-
-    Taken from the matrix, not from the roots of H_r's denominator: that polynomial
-    has clustered roots near 1, whose positions its coefficients fix poorly. The
-    delay states' poles are at z = 0 and come out scattered on a small circle (radius
-    about eps^(1/d)); the dominant poles, and so the spectral radius, are accurate.
-    """
-    ev = np.linalg.eigvals(d.model.a - d.model.b @ d.kf)
-    return ev[np.argsort(-np.abs(ev), kind="stable")]
-
-
-def gains(d: GpcDtcDesign) -> tuple[Array, Array, Array]:
-    """(K_r, K_F, K_E) of (5.11): m x n, m x nx and m x n."""
-    return d.kr.copy(), d.kf.copy(), d.ke.copy()
-
-
 def design_dict(d: GpcDtcDesign) -> dict[str, object]:
     """``d.as_dict()`` with the analysis: K_F, K_E, H_r (5.25) and V (5.26)."""
     out = d.as_dict()
@@ -184,4 +167,4 @@ def design_dict(d: GpcDtcDesign) -> dict[str, object]:
     return out
 
 
-__all__ = ["TfMatrix", "closed_loop_poles", "design_dict", "gains", "h_r", "v"]
+__all__ = ["TfMatrix", "design_dict", "h_r", "v"]

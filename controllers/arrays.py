@@ -14,6 +14,11 @@ def floats(a: Array | Sequence[float]) -> list[float]:
     return [float(x) for x in np.asarray(a).reshape(-1)]
 
 
+def siso_point(y0: Array, u0: Array) -> tuple[float, float]:
+    """(y0, u0) of a SISO law's ``reset`` as floats: the first entry of each array."""
+    return float(np.asarray(y0).reshape(-1)[0]), float(np.asarray(u0).reshape(-1)[0])
+
+
 def per_channel(
     value: float | Sequence[float] | Array | None,
     m: int,

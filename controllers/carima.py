@@ -24,10 +24,25 @@ Each output is written in observable canonical form with the delays as extra sta
 and the outputs are stacked block-diagonally (5.3). A_i - D_i H_i is the companion matrix
 of C_i: the observer's poles are the roots of C_i (5.31).
 
-Predictions (5.4)-(5.5): with x̄_k = A x_k + D e_k (the state one step ahead before the
-move), ŷ(k+j|k) = H A^(j-1) x̄_k + Σ_(l<j) H A^(j-1-l) B Δu_(k+l), i.e.
+GPC-MR (ch. 6) writes one output's row the same way over Ã = Δ A but with positional
+inputs, B̃_j = Δ B_j (6.13)-(6.15): ``output_row`` gives A and z^-d_j B_j for both.
 
-    Y = G ΔU + F x_k + E e_k = G ΔU + F̄ x̄_k,   F = F̄ A,  E = F̄ D              (5.5)
+Predictions (5.4)-(5.5), (6.16)-(6.18), one builder (``prediction_matrices``) for every
+state-space law: with x̄_k = A x_k + D e_k (the state one step ahead before the move),
+ŷ(k+j|k) = H A^(j-1) x̄_k + Σ_(l<j) H A^(j-1-l) B v_(k+l), i.e.
+
+    Y = G V + F x_k + E e_k = G V + F̄ x̄_k,   F = F̄ A,  E = F̄ D              (5.5)
+
+over the window j = N1..N2. The moves v are the increments Δu (GPC-DTC: zero after the
+control horizon Nu) or the positional inputs u (GPC-MR: held after Nu, so G's last block
+column sums the remaining Markov parameters H A^(l-1) B, (6.18)).
+
+Cost of positional moves (6.19)-(6.21), also the constrained GPC-DTC's: with
+U = [u_k; ..; u_(k+Nu-1)], ΔU = M U - E0 u_(k-1) (M the block difference matrix,
+E0 = [I 0 ..]'), Y = G U + f and the weights Ψ (per predicted row), R_Δ, R_u (per move),
+
+    J/2 = 1/2 U' Hq U + h' U + const,   Hq = G' Ψ G + M' R_Δ M + R_u
+    h = G' Ψ (f - W) - M' R_Δ E0 u_(k-1) - R_u U_ref                          (6.21)
 """
 
 from __future__ import annotations
@@ -269,6 +284,87 @@ def observer_column(c: Array, a_tilde: Array, v: int) -> Array:
     return _padded(c, v) - _padded(a_tilde, v)
 
 
+Element = tuple[Array | Sequence[float], Array | Sequence[float], int]  # (N_j, D_j, d_j)
+
+
+@dataclass(frozen=True)
+class OutputRow:
+    """One output's elements N_j z^-d_j / D_j over their common denominator (5.1), (6.13).
+
+    a_den is A (``common_denominator`` of the D_j with N_j != 0), a_tilde = Δ A, poles the
+    roots of A; beta_num[j] = z^-d_j B_j = z^-d_j N_j A / D_j (zeros(1) for an element
+    with N_j = 0, marked in zero[j]); delays the whole delays d_j (leading numerator zeros
+    beyond the hold's one moved into them).
+    """
+
+    a_den: Array
+    a_tilde: Array
+    beta_num: tuple[Array, ...]
+    poles: tuple[complex, ...]
+    delays: tuple[int, ...]
+    zero: tuple[bool, ...]
+
+
+def output_row(elements: Sequence[Element]) -> OutputRow:
+    """The row [N_j z^-d_j / D_j]_j over A: the numerators of (5.1) and, times Δ, of (6.13).
+
+    Every N_j is in ascending powers of z^-1 with N_j[0] == 0 (the hold's delay), as in
+    sim_plant.lti.DiscreteTF. A row whose every element is zero gives A = 1.
+    """
+    els = [_element(np.asarray(num), np.asarray(den), int(d)) for num, den, d in elements]
+    a, roots = common_denominator([e[1] for e in els if not e[3]])
+    betas: list[Array] = []
+    for nj, dj, d, is_zero in els:
+        if is_zero:
+            betas.append(np.zeros(1))
+            continue
+        q = np.ones(1) if np.array_equal(dj, a) else poly.divide_exact(a, dj)
+        betas.append(poly.trim(poly.shift(poly.mul(nj, q), d)))
+    return OutputRow(
+        a_den=a,
+        a_tilde=poly.mul(np.array([1.0, -1.0]), a),
+        beta_num=tuple(betas),
+        poles=tuple(roots),
+        delays=tuple(e[2] for e in els),
+        zero=tuple(e[3] for e in els),
+    )
+
+
+def row_degrees(elements: Sequence[Element]) -> tuple[int, int, int] | None:
+    """(deg A, max_j deg z^-d_j B_j, max_j d_j) of ``output_row(elements)`` over the
+    elements with N_j != 0, without forming the numerators; None when every N_j is zero.
+
+    deg z^-d_j B_j = d_j + deg N_j + deg A - deg D_j. Only A is computed (from the
+    elements' roots), so sizing a model is cheap however long its delays.
+    """
+    els = [_element(np.asarray(num), np.asarray(den), int(d)) for num, den, d in elements]
+    live = [e for e in els if not e[3]]
+    if not live:
+        return None
+    deg_a = common_denominator([e[1] for e in live])[0].size - 1
+    deg_b = max(d + (nj.size - 1) + deg_a - (dj.size - 1) for nj, dj, d, _ in live)
+    return deg_a, deg_b, max(e[2] for e in live)
+
+
+def _rows(
+    num: Sequence[Sequence[Array | Sequence[float]]],
+    den: Sequence[Sequence[Array | Sequence[float]]],
+    delays: Array | Sequence[Sequence[int]],
+) -> list[list[Element]]:
+    """The nested n x m element lists as one list of (N_ij, D_ij, d_ij) per output."""
+    n = len(num)
+    if n == 0 or len(den) != n or any(len(r) == 0 for r in num):
+        raise ValueError("the model needs at least one output and one input")
+    m = len(num[0])
+    dl = np.asarray(delays, dtype=int).reshape(n, m) if n * m else np.zeros((n, m), int)
+    if any(len(r) != m for r in num) or any(len(r) != m for r in den):
+        raise ValueError("every output row needs one element per input")
+    return [
+        [(np.asarray(num[i][j]), np.asarray(den[i][j]), int(dl[i, j])) for j in range(m)]
+        for i in range(n)
+    ]
+
+
 def carima_model(
     num: Sequence[Sequence[Array | Sequence[float]]],
     den: Sequence[Sequence[Array | Sequence[float]]],
@@ -279,65 +375,35 @@ def carima_model(
     Every N_ij is in ascending powers of z^-1 with N_ij[0] == 0 (the hold's delay), as in
     sim_plant.lti.DiscreteTF; fractional delays show as one extra numerator coefficient.
     """
-    n = len(num)
-    if n == 0 or len(den) != n or any(len(r) == 0 for r in num):
-        raise ValueError("the model needs at least one output and one input")
-    m = len(num[0])
-    dl = np.asarray(delays, dtype=int).reshape(n, m) if n * m else np.zeros((n, m), int)
-    if any(len(r) != m for r in num) or any(len(r) != m for r in den):
-        raise ValueError("every output row needs one element per input")
-    els = [
-        [_element(np.asarray(num[i][j]), np.asarray(den[i][j]), int(dl[i, j])) for j in range(m)]
-        for i in range(n)
-    ]
-    a_den: list[Array] = []
-    a_tilde: list[Array] = []
-    beta_num: list[tuple[Array, ...]] = []
-    poles: list[tuple[complex, ...]] = []
-    delays_out = np.zeros((n, m), dtype=int)
-    zero = tuple(tuple(e[3] for e in row) for row in els)
-    for i, row in enumerate(els):
-        live = [e for e in row if not e[3]]
-        if not live:
+    rows = [output_row(r) for r in _rows(num, den, delays)]
+    for i, row in enumerate(rows):
+        if all(row.zero):
             raise ValueError(f"output {i + 1} is moved by no input (every element is zero)")
-        ai, roots_i = common_denominator([e[1] for e in live])
-        a_den.append(ai)
-        poles.append(tuple(roots_i))
-        a_tilde.append(poly.mul(np.array([1.0, -1.0]), ai))
-        bi: list[Array] = []
-        for j, (nij, dij, d, is_zero) in enumerate(row):
-            delays_out[i, j] = d
-            if is_zero:
-                bi.append(np.zeros(1))
-                continue
-            q = np.ones(1) if np.array_equal(dij, ai) else poly.divide_exact(ai, dij)
-            bi.append(poly.trim(poly.shift(poly.mul(nij, q), d)))
-        beta_num.append(tuple(bi))
-    v = [max(a_tilde[i].size - 1, max(b.size - 1 for b in beta_num[i]), 1) for i in range(n)]
+    n, m = len(rows), len(rows[0].zero)
+    v = [max(r.a_tilde.size - 1, max(b.size - 1 for b in r.beta_num), 1) for r in rows]
     nx = sum(v)
     a = np.zeros((nx, nx))
     b = np.zeros((nx, m))
     h = np.zeros((n, nx))
     blocks: list[slice] = []
     start = 0
-    for i in range(n):
-        vi = v[i]
-        blk = slice(start, start + vi)
+    for i, row in enumerate(rows):
+        blk = slice(start, start + v[i])
         blocks.append(blk)
-        a[blk, blk], b[blk] = observable_form(a_tilde[i], beta_num[i], vi)
+        a[blk, blk], b[blk] = observable_form(row.a_tilde, row.beta_num, v[i])
         h[i, start] = 1.0
-        start += vi
+        start += v[i]
     return CarimaModel(
         a=a,
         b=b,
         h=h,
         blocks=tuple(blocks),
-        a_den=tuple(a_den),
-        a_tilde=tuple(a_tilde),
-        beta_num=tuple(beta_num),
-        poles=tuple(poles),
-        delays=delays_out,
-        zero=zero,
+        a_den=tuple(r.a_den for r in rows),
+        a_tilde=tuple(r.a_tilde for r in rows),
+        beta_num=tuple(r.beta_num for r in rows),
+        poles=tuple(r.poles for r in rows),
+        delays=np.array([r.delays for r in rows], dtype=int).reshape(n, m),
+        zero=tuple(r.zero for r in rows),
     )
 
 
@@ -349,29 +415,19 @@ def block_sizes(
     """(v_i, d_i) of ``carima_model`` for the same arguments, without building it.
 
     v_i = max(deg Ã_i, max_j deg z^-d_ij B_ij, 1) states per output, deg Ã_i = deg A_i + 1
-    and deg z^-d_ij B_ij = d_ij + deg N_ij + deg A_i - deg D_ij; d_i the output delays of
-    Algorithm 1. Only the common denominators are computed (from the elements' roots),
-    so sizing a model is cheap however long its delays: the model itself is O(nx²).
-    Raises ValueError as ``carima_model`` would for a malformed model.
+    (``row_degrees``), and d_i the output delays of Algorithm 1: sizing a model is cheap
+    however long its delays, the model itself is O(nx²). Raises ValueError as
+    ``carima_model`` would for a malformed model.
     """
-    n = len(num)
-    if n == 0 or len(den) != n or any(len(r) == 0 for r in num):
-        raise ValueError("the model needs at least one output and one input")
-    m = len(num[0])
-    dl = np.asarray(delays, dtype=int).reshape(n, m)
     sizes: list[int] = []
     out_delays: list[int] = []
-    for i in range(n):
-        row = [
-            _element(np.asarray(num[i][j]), np.asarray(den[i][j]), int(dl[i, j])) for j in range(m)
-        ]
-        live = [e for e in row if not e[3]]
-        if not live:
+    for i, row in enumerate(_rows(num, den, delays)):
+        deg = row_degrees(row)
+        if deg is None:
             raise ValueError(f"output {i + 1} is moved by no input (every element is zero)")
-        deg_a = common_denominator([e[1] for e in live])[0].size - 1
-        deg_b = max(d + (nij.size - 1) + deg_a - (dij.size - 1) for nij, dij, d, _ in live)
+        deg_a, deg_b, d_i = deg
         sizes.append(max(deg_a + 1, deg_b, 1))
-        out_delays.append(max(d for _, _, d, _ in live))
+        out_delays.append(d_i)
     return sizes, out_delays
 
 
@@ -396,85 +452,72 @@ def observer_gain(model: CarimaModel, c_polys: Sequence[Array]) -> Array:
 
 @dataclass(frozen=True)
 class Predictions:
-    """Y = G ΔU + F̄ x̄_k over j = 1..horizon, stacked [ŷ(k+1); ŷ(k+2); ...] (n each).
+    """Y = G V + F̄ x̄_k over j = first..horizon, stacked [ŷ(k+first); ...] (n each).
 
-    f_bar (N n, nx): rows H A^(j-1);  f = f_bar A (rows H A^j);  g (N n, Nu m): block
-    (j, l) = H A^(j-1-l) B for l < j, the moves stacked [Δu_k; Δu_(k+1); ...] (m each).
-    markov[j-1] = H A^(j-1) B, the model's Δu impulse (step-response) coefficients.
+    f_bar (rows, nx): rows H A^(j-1);  ``f`` = f_bar A (rows H A^j);  g (rows, Nu m): the
+    moves stacked [v_k; v_(k+1); ...] (m each), block (j, l) = H A^(j-1-l) B for l < j
+    (the last block column summing the rest when the inputs are held, ``positional``).
+    markov[j-1] = H A^(j-1) B for j = 1..horizon, the model's impulse coefficients.
     """
 
     f_bar: Array
-    f: Array
     g: Array
     markov: Array
+    a: Array
+
+    @property
+    def f(self) -> Array:
+        """F = F̄ A of (5.5): the free response from x_k (before the innovation)."""
+        out: Array = self.f_bar @ self.a
+        return out
 
 
 def prediction_matrices(
-    a: Array, b: Array, h: Array, horizon: int, control_horizon: int
+    a: Array,
+    b: Array,
+    h: Array,
+    horizon: int,
+    control_horizon: int,
+    *,
+    first: int = 1,
+    positional: bool = False,
 ) -> Predictions:
-    """F̄, F and G of (5.5) for x(k+1) = A x + B Δu (+ D e), y = H x, any A, B, H.
+    """F̄ and G of (5.5) or (6.16)-(6.18) for x(k+1) = A x + B v (+ D e), y = H x, any A,
+    B, H, over the window j = first..horizon.
 
+    v is Δu (zero after the control horizon) or, ``positional``, u itself (held after it).
     E of (5.5) is ``f_bar @ d`` for an observer gain D.
     """
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
     h = np.asarray(h, dtype=float)
-    big_n, nu = int(horizon), int(control_horizon)
+    big_n, nu, n1 = int(horizon), int(control_horizon), int(first)
     if big_n < 1:
         raise ValueError("the prediction horizon must be >= 1")
-    if not 1 <= nu <= big_n:
+    if not 1 <= n1 <= big_n:
+        raise ValueError("the prediction window must start in 1..prediction horizon")
+    if not 1 <= nu <= big_n - n1 + 1:
         raise ValueError("the control horizon must lie in 1..prediction horizon")
     n, nx = h.shape
     m = b.shape[1]
-    f_bar = np.zeros((big_n * n, nx))
+    f_bar = np.zeros(((big_n - n1 + 1) * n, nx))
     markov = np.zeros((big_n, n, m))
     ha = h.copy()
     for j in range(big_n):
-        f_bar[j * n : (j + 1) * n] = ha
+        if j >= n1 - 1:
+            f_bar[(j - n1 + 1) * n : (j - n1 + 2) * n] = ha
         markov[j] = ha @ b
         ha = ha @ a
-    f = f_bar @ a
-    g = np.zeros((big_n * n, nu * m))
+    g = np.zeros((f_bar.shape[0], nu * m))
+    held = np.cumsum(markov, axis=0) if positional else markov
     for col in range(nu):
-        # Block column col holds markov[j - col] in block row j >= col.
-        g[col * n :, col * m : (col + 1) * m] = markov[: big_n - col].reshape(-1, m)
-    return Predictions(f_bar=f_bar, f=f, g=g, markov=markov)
-
-
-def positional_predictions(
-    a: Array, b: Array, first: int, last: int, control_horizon: int
-) -> tuple[Array, Array]:
-    """F and G of (6.16)-(6.18) for one output y = x_1, x(k+1) = A x + B u (positional u).
-
-    Over the window i = first..last: ŷ(k+i) = F_i s_k + G_i U, F_i = H A^(i-1); the inputs
-    are held after the control horizon Nu, so G's last block column sums the remaining
-    Markov parameters H A^(l-1) B. U = [u_k; ..; u_(k+Nu-1)] (m each).
-    """
-    n, m = b.shape
-    nu = int(control_horizon)
-    ny = last - first + 1
-    # Markov parameters H A^(l-1) B, l = 1 .. N2, and F's rows H A^(i-1).
-    markov = np.zeros((last + 1, m))
-    v = b.copy()
-    w = np.zeros(n)
-    w[0] = 1.0
-    f = np.zeros((ny, n))
-    for step in range(1, last + 1):
-        markov[step] = v[0]
-        v = a @ v
-        if step >= first:
-            f[step - first] = w
-        w = w @ a
-    cum = np.cumsum(markov, axis=0)  # cum[t] = Σ_(l=1..t) markov[l]
-    g = np.zeros((ny, m * nu))
-    for r_i, i in enumerate(range(first, last + 1)):
-        for j in range(nu - 1):
-            if i - j >= 1:
-                g[r_i, j * m : (j + 1) * m] = markov[i - j]
-        t = i - nu + 1
-        if t >= 1:
-            g[r_i, (nu - 1) * m :] = cum[t]
-    return f, g
+        # Block column col holds markov[j - 1 - col] in the block row of step j > col
+        # (the running sum of them in the last column of held inputs).
+        coef = held if col == nu - 1 else markov
+        lo = max(n1 - 1 - col, 0)
+        r0 = max(col + 1 - n1, 0)
+        g[r0 * n :, col * m : (col + 1) * m] = coef[lo : big_n - col].reshape(-1, m)
+    return Predictions(f_bar=f_bar, g=g, markov=markov, a=a)
 
 
 def psi_weights(
@@ -521,20 +564,79 @@ def unconstrained_gain(g: Array, psi: Array, lam: Array) -> Array:
     return out
 
 
+# ------------------------------------------------------ cost of positional moves (6.21)
+
+
+@dataclass(frozen=True)
+class PositionalCost:
+    """The cost (6.19)-(6.21) of the positional moves U, ΔU = M U - E0 u_(k-1).
+
+    md is M (m Nu square: I on the diagonal, -I below it), e0 = [I 0 ..]' (m Nu x m),
+    r_d = diag(R_Δ) and r_l = diag(R_u) over the moves, gw = G' Ψ, hess = Hq (symmetric).
+    """
+
+    md: Array
+    e0: Array
+    r_d: Array
+    r_l: Array
+    gw: Array
+    hess: Array
+
+    def linear_term(self, free_z: Array, w_z: Array, u_prev_z: Array) -> Array:
+        """h = G' Ψ (f - W) - M' R_Δ E0 u_(k-1) as a map of z, given f, W and u_(k-1) as
+        maps of z (the R_u U_ref term is the caller's: it needs the constant 1)."""
+        out: Array = self.gw @ (free_z - w_z) - self.md.T @ self.r_d @ self.e0 @ u_prev_z
+        return out
+
+
+def move_difference(m: int, control_horizon: int) -> tuple[Array, Array]:
+    """(M, E0) of ΔU = M U - E0 u_(k-1) for Nu moves of m inputs (6.20)."""
+    nv = int(m) * int(control_horizon)
+    md = np.eye(nv) - np.eye(nv, k=-m)
+    e0 = np.zeros((nv, m))
+    e0[:m] = np.eye(m)
+    return md, e0
+
+
+def positional_cost(g: Array, psi: Array, r_du: Array, r_u: Array | None = None) -> PositionalCost:
+    """Hq = G' Ψ G + M' R_Δ M (+ R_u) of (6.21) for the dynamic matrix G of positional
+    moves (Nu blocks of m columns): psi one weight per row of G, r_du (and r_u) one per
+    input, repeated over the moves."""
+    g = np.asarray(g, dtype=float)
+    rd = np.asarray(r_du, dtype=float).reshape(-1)
+    m = rd.size
+    nu = g.shape[1] // m
+    md, e0 = move_difference(m, nu)
+    r_d = np.diag(np.tile(rd, nu))
+    r_l = np.zeros_like(md) if r_u is None else np.diag(np.tile(r_u, nu))
+    gw = g.T * psi
+    hess = gw @ g + md.T @ r_d @ md
+    if r_u is not None:
+        hess = hess + r_l
+    hess = 0.5 * (hess + hess.T)
+    return PositionalCost(md=md, e0=e0, r_d=r_d, r_l=r_l, gw=gw, hess=hess)
+
+
 __all__ = [
     "CarimaModel",
     "DiophantinePrediction",
+    "Element",
+    "OutputRow",
+    "PositionalCost",
     "Predictions",
     "block_sizes",
     "carima_model",
     "common_denominator",
     "diophantine",
     "diophantine_prediction",
+    "move_difference",
     "observable_form",
     "observer_column",
     "observer_gain",
-    "positional_predictions",
+    "output_row",
+    "positional_cost",
     "prediction_matrices",
     "psi_weights",
+    "row_degrees",
     "unconstrained_gain",
 ]

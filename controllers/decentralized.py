@@ -58,7 +58,7 @@ class Decentralized:
         self.loops = loops
         self.pairing = tuple(int(j) for j in pair)
         self.n = n
-        # The float fast path of each loop when it has one (Sdtc, Pid): no array boxing.
+        # The float fast path of each loop when it has one (``scalar_step``): no array boxing.
         self._step1: list[ScalarStep | None] = [scalar_step(c) for c in loops]
         # Which loop drives input j, for the snapshot's input order.
         self._loop_of_input = [self.pairing.index(j) for j in range(n)]

@@ -6,7 +6,7 @@ Direct form I keeps the past inputs and outputs themselves, so a filter is put a
 steady state exactly (inputs x0, outputs G(1)·x0) and a recorded state replays exactly.
 Long numerators (the SDTC's S spans the dead time) use a numpy dot product over a
 doubled ring buffer, which is contiguous at every position; short ones use Python floats,
-which cost less than a numpy call at that size (see bench/).
+which cost less than a numpy call at that size.
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ import numpy as np
 
 Array = np.ndarray
 
-# Below this many taps a Python sum over a deque beats np.dot (bench: 0.66 us for 12 taps,
-# 1.4 us for np.dot with its ring bookkeeping at any length).
+# Below this many taps a Python sum over a deque costs less than np.dot with its ring
+# bookkeeping.
 _SHORT = 24
 
 

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controllers import carima, poly
-from controllers.arrays import floats
+from controllers.arrays import floats, siso_point
 
 Array = np.ndarray
 
@@ -92,16 +92,19 @@ def design(
         raise ValueError("lambda must be a finite number >= 0")
     b = n[1:]
     a_tilde = poly.mul(np.array([1.0, -1.0]), a)
-    pred = carima.diophantine_prediction(b, a_tilde, d, range(d + 1, d + big_n + 1))
-    g = pred.g[:, :nu]
+    # One recursion for the window d+1..d+N and, first, the telemetry's ŷ(k+d|k) (d >= 1;
+    # with d = 0 the prediction is y_k itself).
+    tel = 1 if d >= 1 else 0
+    pred = carima.diophantine_prediction(b, a_tilde, d, range(d + 1 - tel, d + big_n + 1))
+    g = pred.g[tel:, :nu]
     kk = carima.unconstrained_gain(g, np.ones(big_n), np.full(nu, lam_f))[0]
-    if d >= 1:
-        tel = carima.diophantine_prediction(b, a_tilde, d, [d])
-        pred_y, pred_du = tel.fy[0], tel.hdu[0]
+    if tel:
+        pred_y, pred_du = pred.fy[0], pred.hdu[0]
     else:
         pred_y = np.zeros(a_tilde.size - 1)
         pred_y[0] = 1.0
         pred_du = np.zeros(pred.hdu.shape[1])
+    fy, hdu = pred.fy[tel:], pred.hdu[tel:]
     return GpcDesign(
         num=n,
         den=a,
@@ -112,8 +115,8 @@ def design(
         g=g,
         k=kk,
         kr=float(np.sum(kk)),
-        ky=kk @ pred.fy,
-        kdu=kk @ pred.hdu,
+        ky=kk @ fy,
+        kdu=kk @ hdu,
         pred_y=pred_y,
         pred_du=pred_du,
     )
@@ -125,10 +128,10 @@ def design_bytes(order: int, delay_steps: int, horizon: int, control_horizon: in
     order bounds deg A and deg B, d = delay_steps, N = horizon, J = d + N the last step.
     The Diophantine recursion keeps every E_j (j = 1..J coefficients: J²/2 floats) and
     the prediction holds G with N columns before the first Nu are kept (N² floats), H on
-    the d + deg B past increments (N (d + deg B)) and F (N (deg A + 1)); the telemetry
-    prediction ŷ(k+d|k) repeats the recursion up to d while G is alive. The peak is the
-    larger of the two phases, with a quarter added for what the count leaves out (array
-    headers, temporaries, the gains as lists).
+    the d + deg B past increments (N (d + deg B)) and F (N (deg A + 1)), with one more row
+    of each for the telemetry prediction ŷ(k+d|k). The peak is the larger of the two
+    phases, with a quarter added for what the count leaves out (array headers,
+    temporaries, the gains as lists).
     """
     n, d, big_n = max(int(order), 1), max(int(delay_steps), 0), max(int(horizon), 1)
     nu = max(int(control_horizon), 1)
@@ -140,7 +143,7 @@ def design_bytes(order: int, delay_steps: int, horizon: int, control_horizon: in
 
     prediction = 8 * big_n * (big_n + d + 2 * n + 2)  # G (N x N), H, F
     gain = 8 * 3 * nu * big_n  # Gᵀ weighted, (GᵀG + λI)^-1 Gᵀ and a copy
-    peak = prediction + max(recursion(j), recursion(d), gain)
+    peak = prediction + max(recursion(j), gain)
     return int(1.25 * peak) + (64 << 10)
 
 
@@ -170,8 +173,7 @@ class Gpc:
 
     def reset(self, y0: Array, u0: Array) -> None:
         """At rest at (y0, u0): every past y is y0, every past increment zero."""
-        y = float(np.asarray(y0).reshape(-1)[0])
-        u = float(np.asarray(u0).reshape(-1)[0])
+        y, u = siso_point(y0, u0)
         self._yh = deque([y] * len(self._ky), maxlen=len(self._ky))
         n_du = len(self._kdu)
         self._duh = deque([0.0] * n_du, maxlen=max(n_du, 1))

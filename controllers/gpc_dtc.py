@@ -37,7 +37,7 @@ QP's variables are the positional moves U = [u_k; ..; u_(k+Nu-1)] (controllers/q
 ΔU = M U - E0 a_(k-1) (M the block difference matrix, E0 = [I 0 ..]'), so
     Y = G M U + f,   f = F̄ x̄_k - G E0 a_(k-1)
     J/2 = 1/2 U' Hq U + h' U + const,   Hq = (G M)' Ψ (G M) + M' Λ M
-    h = (G M)' Ψ (f - W) - M' Λ E0 a_(k-1)
+    h = (G M)' Ψ (f - W) - M' Λ E0 a_(k-1)         (``carima.positional_cost``, as GPC-MR's)
 with x̄_k the saturation-aware observer's (driven by the applied input a, as above); the
 unconstrained minimiser's first move is a_(k-1) + Δu_k of (5.11), and the QP falls back
 to it, clipped, when neither the hard nor the softened problem can be solved. Output
@@ -57,6 +57,7 @@ from controllers import carima, poly
 from controllers.arrays import floats, per_channel
 from controllers.base import channel_keys
 from controllers.predictive import QpForm
+from controllers.qp import TickMaps
 
 Array = np.ndarray
 
@@ -447,17 +448,14 @@ def qp_form(d: GpcDtcDesign) -> QpForm:
     xbar_z = (mdl.a - d.d_obs @ mdl.h) @ x_z + d.d_obs @ y_z
 
     pred = carima.prediction_matrices(mdl.a, mdl.b, mdl.h, big_n, nu)
-    md = np.eye(m * nu) - np.eye(m * nu, k=-m)
-    e0 = np.zeros((m * nu, m))
-    e0[:m] = np.eye(m)
+    # Positional moves: ΔU = M U - E0 a_(k-1), so G ΔU = (G M) U - G E0 a_(k-1).
+    md, e0 = carima.move_difference(m, nu)
     g_pos = pred.g @ md
-    lam = np.diag(np.tile(d.lam, nu))
+    cost = carima.positional_cost(g_pos, d.psi, d.lam)
     f_z = pred.f_bar @ xbar_z - pred.g @ e0 @ a1_z
     w_z = np.tile(r_z, (big_n, 1))  # W = 1 ⊗ r_k: output i's rows hold r_i
-    gp = g_pos.T * d.psi
-    hess = gp @ g_pos + md.T @ lam @ md
-    hess = 0.5 * (hess + hess.T)
-    h_z = gp @ (f_z - w_z) - md.T @ lam @ e0 @ a1_z
+    hess = cost.hess
+    h_z = cost.linear_term(f_z, w_z, a1_z)
     unc_z = -np.linalg.solve(hess, h_z)[:m]
     pred_z = d.pred_rows @ xbar_z + np.diag(d.pred_from_y) @ y_z
 
@@ -468,19 +466,22 @@ def qp_form(d: GpcDtcDesign) -> QpForm:
             raise ValueError(f"reset needs {n} outputs and {m} inputs")
         return np.concatenate([mdl.steady_state(y), u]), u, y
 
+    maps = TickMaps(
+        state_z=np.vstack([xbar_z, a1_z]),
+        h_z=h_z,
+        free_z=f_z,
+        u_prev_z=a1_z,
+        one_z=one_z,
+        unc_z=unc_z,
+        extra_z=pred_z,
+    )
     return QpForm(
         design=d,
         n=n,
         m=m,
         hess=hess,
         g=g_pos,
-        state_z=np.vstack([xbar_z, a1_z]),
-        h_z=h_z,
-        f_z=f_z,
-        u_prev_z=a1_z,
-        one_z=one_z,
-        unc_z=unc_z,
-        extra_z=pred_z,
+        maps=maps,
         u_slot=slice(i_a1, i_y),
         y_slot=slice(i_y, i_r),
         r_slot=slice(i_r, i_1),

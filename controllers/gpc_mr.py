@@ -4,8 +4,9 @@ One output y, m inputs (two for GPC-MR: u1 the cheap input, u2 the expensive one
 steady state is pushed to a reference u2_ref), each with its own dead time.
 
 Prediction model (6.13)-(6.15). The row of sampled elements P_j = N_j z^-d_j / D_j (N_j in
-z^-1 with N_j[0] = 0) is put over a common denominator A (the product of the distinct
-D_j), B_j = N_j z^-d_j A / D_j, and written as the CARIMA model with positional inputs
+z^-1 with N_j[0] = 0) is put over a common denominator A (the least common multiple of the
+D_j), B_j = N_j z^-d_j A / D_j (``carima.output_row``, shared with GPC-DTC), and written as
+the CARIMA model with positional inputs
 
     Ã y_k = Σ_j B̃_j u_j,k + C e_k,   Ã = Δ A,  B̃_j = Δ B_j,  Δ = 1 - z^-1      (6.13)
 
@@ -27,7 +28,8 @@ GPC-MR, as in (6.16)):
 
 f = F s_k, F = [H Ã^(i-1)]_i; the inputs are held after the control horizon Nu
 (u_(k+j) = u_(k+Nu-1) for j >= Nu), so G's last block column sums the remaining Markov
-parameters H Ã^(l-1) B̃. U = [u_k; ...; u_(k+Nu-1)], move by move (u_(k+j) in R^m).
+parameters H Ã^(l-1) B̃. U = [u_k; ...; u_(k+Nu-1)], move by move (u_(k+j) in R^m). F and G
+come from ``carima.prediction_matrices`` (positional moves), the builder GPC-DTC uses.
 
 Cost (6.19)-(6.22), W = r_k·1 (the future reference held at r_k, docs/contract.md §2):
 
@@ -42,6 +44,8 @@ Substituting Y:
     J = U' Hq U + 2 h' U + const,   Hq = G'QG + Md'R_Δ Md + R_u                 (6.21)
     h = G'Q (f - W) - Md'R_Δ E0 u_(k-1) - R_u U_ref     (the thesis's V is the last two)
 
+(``carima.positional_cost``, which the constrained GPC-DTC shares).
+
 Unconstrained law (6.23)-(6.25): U* = -Hq^-1 h, of which the first move is applied:
 
     u_k = K_r r_k - K_F x_k - K_E e_k + K_p u_(k-1) + K_ur u_ref                 (6.25)
@@ -52,7 +56,6 @@ Unconstrained law (6.23)-(6.25): U* = -Hq^-1 h, of which the first move is appli
 column of K_ur are non-zero). Saturation-aware (``GpcMr``): the observer and Δu are
 driven by u_applied, the input the actuators delivered, and the request is clipped to
 [u_min, u_max]; a saturated input therefore never winds up a model state.
-``NaiveGpcMr`` drives both with its own unclipped request instead (for comparisons).
 
 Constrained case (§6.4.5, ``qp_form`` run by ``predictive.ConstrainedPredictive``):
 minimise (6.21) subject to the amplitude, rate and output limits each tick, by the QP
@@ -77,31 +80,12 @@ from controllers import carima, poly
 from controllers.arrays import floats, per_channel
 from controllers.base import channel_keys
 from controllers.predictive import QpForm
+from controllers.qp import TickMaps
 
 Array = np.ndarray
-Element = tuple[Sequence[float] | Array, Sequence[float] | Array, int]
+Element = carima.Element
 
 # ----------------------------------------------------------------------- prediction model
-
-
-def _common_denominator(dens: Sequence[Array]) -> tuple[Array, list[Array]]:
-    """A (``carima.common_denominator``: shared poles once) and the cofactors A / D_j.
-
-    With no pole in common A is the plain product and A / D_j the product of the others,
-    exact to the last digit; otherwise each cofactor is formed from A's remaining roots.
-    """
-    a, acc = carima.common_denominator(dens)
-    if a.size - 1 == sum(d.size - 1 for d in dens):
-        cof = [poly.mul(*(d for i, d in enumerate(dens) if i != j)) for j in range(len(dens))]
-        return a, cof
-    cofs = []
-    for d in dens:
-        rest = list(acc)
-        for p in poly.roots(d):
-            hit = min(range(len(rest)), key=lambda i: abs(rest[i] - p))
-            rest.pop(hit)
-        cofs.append(poly.from_roots(rest))
-    return a, cofs
 
 
 @dataclass(frozen=True)
@@ -130,13 +114,12 @@ class PredictionModel:
         return np.cumsum(col[::-1])[::-1]
 
 
-def prediction_model(
-    elements: Sequence[Element], c: Sequence[float] | None = None
-) -> PredictionModel:
-    """The observer form (6.14) of the row [N_j z^-d_j / D_j]_j (ascending z^-1 arrays)."""
+def _checked(elements: Sequence[Element]) -> list[Element]:
+    """The elements with D_j[0] = 1, each refused with its input's number when it cannot
+    be a GPC-MR input (not finite, not strictly causal, no effect, a bad delay)."""
     if not elements:
         raise ValueError("the model needs at least one input")
-    nums, dens, delays = [], [], []
+    out: list[Element] = []
     for j, (num, den, d) in enumerate(elements):
         nj = poly.trim(np.asarray(num, dtype=float))
         dj = poly.trim(np.asarray(den, dtype=float))
@@ -151,13 +134,20 @@ def prediction_model(
             raise ValueError(f"input {j + 1}: the numerator is zero (the input has no effect)")
         if int(d) != d or d < 0:
             raise ValueError(f"input {j + 1}: the delay must be a whole number of samples >= 0")
-        nums.append(nj)
-        dens.append(dj)
-        delays.append(int(d))
-    a, cof = _common_denominator(dens)
+        out.append((nj, dj, int(d)))
+    return out
+
+
+def prediction_model(
+    elements: Sequence[Element], c: Sequence[float] | None = None
+) -> PredictionModel:
+    """The observer form (6.14) of the row [N_j z^-d_j / D_j]_j (ascending z^-1 arrays):
+    ``carima.output_row``'s A and z^-d_j B_j, times Δ, in ``carima.observable_form``."""
+    checked = _checked(elements)
+    row = carima.output_row(checked)
     delta = np.array([1.0, -1.0])
-    a_t = poly.mul(delta, a)
-    b_t = [poly.mul(delta, poly.shift(nums[j], delays[j]), cof[j]) for j in range(len(nums))]
+    a_t = row.a_tilde
+    b_t = [poly.mul(delta, b) for b in row.beta_num]
     cc = np.array([1.0]) if c is None else poly.trim(np.asarray(c, dtype=float))
     if cc[0] != 1.0:
         raise ValueError("the observer polynomial C must start with 1")
@@ -166,26 +156,24 @@ def prediction_model(
     n = max(a_t.size - 1, max(b.size for b in b_t) - 1, cc.size - 1)
     am, bm = carima.observable_form(a_t, b_t, n)
     dv = carima.observer_column(cc, a_t, n)
-    return PredictionModel(a_t, tuple(b_t), cc, tuple(delays), am, bm, dv)
+    delays = tuple(d for _, _, d in checked)
+    return PredictionModel(a_t, tuple(b_t), cc, delays, am, bm, dv)
 
 
 def state_size(elements: Sequence[Element]) -> int:
     """n of ``prediction_model(elements)`` (C = 1), without building the model.
 
-    n = max(deg Ã, max_j deg B̃_j): deg Ã = deg A + 1 and deg B̃_j = 1 + d_j + deg N_j +
-    deg A - deg D_j, A the common denominator. Only A is computed (from the elements'
-    roots), so sizing is cheap however long the dead times: the model itself is O(n²).
+    n = max(deg Ã, max_j deg B̃_j) with deg Ã = deg A + 1 and deg B̃_j = 1 + deg z^-d_j B_j
+    (``carima.row_degrees``: only A is computed, so sizing is cheap however long the dead
+    times; the model itself is O(n²)).
     """
     if not elements:
         raise ValueError("the model needs at least one input")
-    nums = [poly.trim(np.asarray(num, dtype=float)) for num, _, _ in elements]
-    dens = [poly.trim(np.asarray(den, dtype=float)) for _, den, _ in elements]
-    deg_a = _common_denominator(dens)[0].size - 1
-    deg_b = [
-        1 + int(d) + (nj.size - 1) + deg_a - (dj.size - 1)
-        for nj, dj, (_, _, d) in zip(nums, dens, elements, strict=True)
-    ]
-    return max(deg_a + 1, *deg_b, 1)
+    deg = carima.row_degrees(elements)
+    if deg is None:  # no input has an effect: ``prediction_model`` says which
+        return 1
+    deg_a, deg_b, _ = deg
+    return max(deg_a + 1, deg_b + 1, 1)
 
 
 def design_bytes(
@@ -343,6 +331,50 @@ def _check_positive_definite(hess: Array) -> None:
         ) from None
 
 
+def _tuning(
+    q: float,
+    r_du: float | Sequence[float],
+    r_u: float | Sequence[float],
+    u_ref: float | Sequence[float],
+    m: int,
+) -> tuple[Array, Array, Array]:
+    """(R_Δ, R_u, u_ref), one value per input, of a valid tuning."""
+    if not (math.isfinite(q) and q > 0):
+        raise ValueError("q must be positive")
+    rd = _weights(r_du, m, "r_du")
+    ru = _weights(r_u, m, "r_u")
+    uref = np.asarray(u_ref, dtype=float).reshape(-1)
+    uref = np.full(m, float(uref[0])) if uref.size == 1 else uref
+    if uref.size != m or not np.all(np.isfinite(uref)):
+        raise ValueError(f"u_ref needs 1 or {m} finite values")
+    return rd, ru, uref
+
+
+def _tick_maps(
+    mdl: PredictionModel, f: Array, cost: carima.PositionalCost, u_ref_z: Array
+) -> tuple[Array, Array, Array, Array]:
+    """(s_z, e_z, f_z, h_z): s_k, e_k, the free response f = F s_k and h of (6.21) as
+    affine maps of z = [s_(k-1) (n); u_(k-1) (m); y_k; r_k; 1]; u_ref_z = R_u U_ref."""
+    n, m = mdl.n, mdl.m
+    nz = n + m + 3
+    iu, iy, ir, i1 = n, n + m, n + m + 1, n + m + 2
+    x_z = np.zeros((n, nz))  # x_k = s_(k-1) + B̃ u_(k-1)
+    x_z[:, :n] = np.eye(n)
+    x_z[:, iu:iy] = mdl.bm
+    e_z = -x_z[0].copy()  # e_k = y_k - H x_k
+    e_z[iy] += 1.0
+    s_z = mdl.am @ x_z + np.outer(mdl.dv, e_z)  # s_k = Ã x_k + D e_k
+    f_z = f @ s_z
+    w_z = np.zeros((f.shape[0], nz))  # W = r_k 1
+    w_z[:, ir] = 1.0
+    up_z = np.zeros((m, nz))
+    up_z[:, iu:iy] = np.eye(m)
+    one_z = np.zeros(nz)
+    one_z[i1] = 1.0
+    h_z = cost.linear_term(f_z, w_z, up_z) - np.outer(u_ref_z, one_z)
+    return s_z, e_z, f_z, h_z
+
+
 def predictive_design(
     elements: Sequence[Element],
     *,
@@ -356,58 +388,23 @@ def predictive_design(
     c: Sequence[float] | None = None,
     kind: str = "gpc-mr",
 ) -> PredictiveDesign:
-    """The general design behind ``design``, ``design_gpc2`` and ``design_gpc``.
-
-    Slightly long: it builds the cost, the law's gains and the tick's maps of z in the
-    order of the module docstring, (6.16) to (6.25), so each matrix can be checked there.
-    """
+    """The general design behind ``design``, ``design_gpc2`` and ``design_gpc``, in the
+    order of the module docstring: the model (6.14), the predictions (6.16)-(6.18), the
+    cost (6.21), the tick's maps of z and the gains of (6.25)."""
     mdl = prediction_model(elements, c)
     n, m = mdl.n, mdl.m
     nu, ny = _window(first, last, control_horizon)
-    if not (math.isfinite(q) and q > 0):
-        raise ValueError("q must be positive")
-    rd = _weights(r_du, m, "r_du")
-    ru = _weights(r_u, m, "r_u")
-    uref = np.asarray(u_ref, dtype=float).reshape(-1)
-    uref = np.full(m, float(uref[0])) if uref.size == 1 else uref
-    if uref.size != m or not np.all(np.isfinite(uref)):
-        raise ValueError(f"u_ref needs 1 or {m} finite values")
-
-    am, bm, dv = mdl.am, mdl.bm, mdl.dv
-    f, g = carima.positional_predictions(am, bm, first, last, nu)
-
-    md = np.eye(m * nu) - np.eye(m * nu, k=-m)
-    e0 = np.zeros((m * nu, m))
-    e0[:m] = np.eye(m)
-    r_d = np.diag(np.tile(rd, nu))
-    r_l = np.diag(np.tile(ru, nu))
+    rd, ru, uref = _tuning(q, r_du, r_u, u_ref, m)
+    h = np.zeros((1, n))
+    h[0, 0] = 1.0
+    pred = carima.prediction_matrices(mdl.am, mdl.bm, h, last, nu, first=first, positional=True)
+    f, g = pred.f_bar, pred.g
+    cost = carima.positional_cost(g, np.full(ny, float(q)), rd, ru)
+    _check_positive_definite(cost.hess)
+    k = np.linalg.solve(cost.hess, np.eye(m * nu))[:m]
     tile = np.tile(np.eye(m), (nu, 1))  # U_ref = tile @ u_ref
-    hess = q * g.T @ g + md.T @ r_d @ md + r_l
-    hess = 0.5 * (hess + hess.T)
-    _check_positive_definite(hess)
-    k_all = np.linalg.solve(hess, np.eye(m * nu))
-    k = k_all[:m]
-
-    # The step as affine maps of z = [s_(k-1) (n); u_(k-1) (m); y_k; r_k; 1].
-    nz = n + m + 3
-    iu, iy, ir, i1 = n, n + m, n + m + 1, n + m + 2
-    x_z = np.zeros((n, nz))
-    x_z[:, :n] = np.eye(n)
-    x_z[:, iu:iy] = bm
-    e_z = -x_z[0].copy()
-    e_z[iy] += 1.0
-    s_z = am @ x_z + np.outer(dv, e_z)
-    f_z = f @ s_z
-    w_z = np.zeros((ny, nz))
-    w_z[:, ir] = 1.0
-    up_z = np.zeros((m, nz))
-    up_z[:, iu:iy] = np.eye(m)
-    one_z = np.zeros(nz)
-    one_z[i1] = 1.0
-    h_z = q * g.T @ (f_z - w_z) - md.T @ r_d @ e0 @ up_z - np.outer(r_l @ tile @ uref, one_z)
-    u_z = -k @ h_z
-
-    gq = q * g.T
+    s_z, e_z, f_z, h_z = _tick_maps(mdl, f, cost, cost.r_l @ tile @ uref)
+    gq = cost.gw  # q G'
     return PredictiveDesign(
         kind=kind,
         model=mdl,
@@ -420,17 +417,17 @@ def predictive_design(
         u_ref=uref,
         f=f,
         g=g,
-        hess=hess,
+        hess=cost.hess,
         h_z=h_z,
         s_z=s_z,
         e_z=e_z,
         f_z=f_z,
-        u_z=u_z,
+        u_z=-k @ h_z,
         k_r=k @ gq @ np.ones(ny),
-        k_f=k @ gq @ f @ am,
-        k_e=k @ gq @ f @ dv,
-        k_p=k @ md.T @ r_d @ e0,
-        k_ur=k @ r_l @ tile,
+        k_f=k @ gq @ f @ mdl.am,
+        k_e=k @ gq @ f @ mdl.dv,
+        k_p=k @ cost.md.T @ cost.r_d @ cost.e0,
+        k_ur=k @ cost.r_l @ tile,
     )
 
 
@@ -491,6 +488,7 @@ def design_gpc2(
         control_horizon=control_horizon,
         q=q,
         r_du=tuple(lambdas),
+        c=c,
         kind="gpc2",
     )
 
@@ -502,7 +500,6 @@ def design_gpc(
     *,
     lam: float,
     q: float = 1.0,
-    c: Sequence[float] | None = None,
 ) -> PredictiveDesign:
     """The SISO GPC on the same observer (C = 1: the textbook predictor), for its QP form.
 
@@ -563,7 +560,6 @@ class GpcMr:
             raise ValueError("u_min must be below u_max for every input")
         # One matrix: rows s_k (n), the request (m), e_k (1).
         self._t = np.ascontiguousarray(np.vstack([d.s_z, d.u_z, d.e_z[None, :]]))
-        self._n_s = n
         self._req = np.zeros(d.m)
         self._keys = channel_keys("u_c", d.m)
         self.reset(np.zeros(1), np.zeros(d.m))
@@ -576,21 +572,13 @@ class GpcMr:
         self._e = 0.0
         self._req = u.copy()
 
-    def state(self) -> Array:
-        """s_k = Ã x_k + D e_k after the last step (a copy): the model state at k+1 less the
-        effect of u_k, from which F s_k is the free response."""
-        return self._z[: self._n].copy()
-
-    def _u_in(self, u_applied: Array) -> Array:
-        return u_applied
-
     def step(self, r: Array, y: Array, u_applied: Array) -> Array:
         z = self._z
-        z[self._iu : self._iy] = self._u_in(u_applied)
+        z[self._iu : self._iy] = u_applied
         z[self._iy] = y[0]
         z[self._ir] = r[0]
         out = self._t @ z
-        n = self._n_s
+        n = self._n
         z[:n] = out[:n]
         req = out[n:-1]
         self._req = req
@@ -609,17 +597,6 @@ class GpcMr:
         return snap
 
 
-class NaiveGpcMr(GpcMr):
-    """(6.25) driven by its own unclipped request instead of the applied input.
-
-    What the saturation-aware form prevents: during a long saturation the model and Δu
-    see inputs the actuators never delivered. For tests and comparisons only.
-    """
-
-    def _u_in(self, u_applied: Array) -> Array:
-        return self._req
-
-
 def qp_form(d: PredictiveDesign) -> QpForm:
     """The constrained form (§6.4.5) of a design, for ``predictive.ConstrainedPredictive``:
     minimise (6.21) under the amplitude, rate and output limits each tick. One product of
@@ -636,19 +613,22 @@ def qp_form(d: PredictiveDesign) -> QpForm:
     def rest(y0: Array, u0: Array) -> tuple[Array, Array, Array]:
         return (*_rest(d, y0, u0), np.zeros(1))
 
+    maps = TickMaps(
+        state_z=d.s_z,
+        h_z=d.h_z,
+        free_z=d.f_z,
+        u_prev_z=up_z,
+        one_z=one_z,
+        unc_z=d.u_z,
+        extra_z=d.e_z[None, :],
+    )
     return QpForm(
         design=d,
         n=1,
         m=m,
         hess=d.hess,
         g=d.g,
-        state_z=d.s_z,
-        h_z=d.h_z,
-        f_z=d.f_z,
-        u_prev_z=up_z,
-        one_z=one_z,
-        unc_z=d.u_z,
-        extra_z=d.e_z[None, :],
+        maps=maps,
         u_slot=slice(iu, iy),
         y_slot=slice(iy, ir),
         r_slot=slice(ir, ir + 1),
@@ -660,7 +640,6 @@ def qp_form(d: PredictiveDesign) -> QpForm:
 
 __all__ = [
     "GpcMr",
-    "NaiveGpcMr",
     "PredictionModel",
     "PredictiveDesign",
     "design",

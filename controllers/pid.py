@@ -55,6 +55,8 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from controllers.arrays import siso_point
+
 Array = np.ndarray
 
 
@@ -114,8 +116,7 @@ class Pid:
 
     def reset(self, y0: Array, u0: Array) -> None:
         """Steady state at (y0, u0): with r = y0 the next request is exactly u0."""
-        y = float(np.asarray(y0).reshape(-1)[0])
-        u = float(np.asarray(u0).reshape(-1)[0])
+        y, u = siso_point(y0, u0)
         self._y = y
         # As if the previous tick had r = y0, so a step to r = y0 changes nothing.
         self._p = self.kp * (self.beta * y - y)

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from controllers.qp import AffineQp, Limits
+from controllers.qp import DEFAULT_SETTINGS, AffineQp, Limits, MpcQp, QpSettings, TickMaps
 
 Array = np.ndarray
 
@@ -26,8 +26,9 @@ class QpForm:
     """A predictive law's cost as the positional QP of controllers/qp.py, and its tick.
 
     ``u_slot``, ``y_slot`` and ``r_slot`` are where a tick writes u_applied, y and r in z;
-    ``extra_z`` rows are reported under ``extra_keys``, and are the output prediction when
-    ``predicts``; ``rest(y0, u0)`` gives (carried state, u0, extra rows) at rest.
+    the ``maps.extra_z`` rows are reported under ``extra_keys``, and are the output
+    prediction when ``predicts``; ``rest(y0, u0)`` gives (carried state, u0, extra rows)
+    at rest.
     """
 
     design: Any
@@ -35,13 +36,7 @@ class QpForm:
     m: int  # inputs
     hess: Array  # Hq (m Nu square)
     g: Array  # the dynamic matrix of the positional moves
-    state_z: Array  # the carried state
-    h_z: Array  # h
-    f_z: Array  # the free response of the positional moves
-    u_prev_z: Array  # u_(k-1)
-    one_z: Array
-    unc_z: Array  # the unconstrained first move
-    extra_z: Array
+    maps: TickMaps
     u_slot: slice
     y_slot: slice
     r_slot: slice
@@ -62,38 +57,21 @@ class ConstrainedPredictive:
     """
 
     def __init__(
-        self,
-        form: QpForm,
-        ts: float,
-        limits: Limits,
-        *,
-        rho_soft: float = 1e-6,
-        iter_limit: int = 1000,
-        warm_start: bool = True,
+        self, form: QpForm, ts: float, limits: Limits, settings: QpSettings = DEFAULT_SETTINGS
     ) -> None:
         if not ts > 0:
             raise ValueError("the sample time must be positive")
+        if limits.m != form.m or limits.n != form.n:
+            raise ValueError(
+                f"the limits are for {limits.m} inputs and {limits.n} outputs, the model "
+                f"has {form.m} and {form.n}"
+            )
         self.ts = float(ts)
         self.form = form
         self.design = form.design
         self.limits = limits
         self.n, self.m = form.n, form.m
-        self._core = AffineQp.of(
-            form.hess,
-            form.g,
-            limits,
-            form.n,
-            state_z=form.state_z,
-            h_z=form.h_z,
-            free_z=form.f_z,
-            u_prev_z=form.u_prev_z,
-            one_z=form.one_z,
-            unc_z=form.unc_z,
-            extra_z=form.extra_z,
-            rho_soft=rho_soft,
-            iter_limit=iter_limit,
-            warm_start=warm_start,
-        )
+        self._core = AffineQp(MpcQp(form.hess, form.g, form.m, limits, settings), form.maps)
         self.qp = self._core.qp
         self._s_u, self._s_y, self._s_r = form.u_slot, form.y_slot, form.r_slot
         self.reset(np.zeros(form.n), np.clip(np.zeros(form.m), limits.u_min, limits.u_max))
@@ -103,10 +81,6 @@ class ConstrainedPredictive:
         state, u, extra = self.form.rest(y0, u0)
         self._core.reset(state, u)
         self._core.extra[:] = extra
-
-    def state(self) -> Array:
-        """The carried state after the last step (a copy)."""
-        return self._core.state.copy()
 
     def step(self, r: Array, y: Array, u_applied: Array) -> Array:
         core = self._core

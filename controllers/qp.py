@@ -37,11 +37,10 @@ min(u_max, u_(k-1) + du_max)], which also removes DAQP's feasibility tolerance
 channel's scale) of an edge of its window is put exactly on it, since DAQP leaves
 rounding on an active limit. No path returns a NaN, even for a NaN measurement.
 
-Warm start: each problem (hard, soft) keeps one DAQP workspace (``daqp.Model``); updating
+Warm start (``QpSettings``): each problem (hard, soft) keeps one DAQP workspace; updating
 only h and the bounds keeps the working set of its previous solve, which starts the next
 one. After a failed solve that problem starts cold again. ``reset`` rebuilds both
-workspaces, so a reset instance replays a run exactly. Nothing here reads a clock (DAQP
-times its own solves internally; that figure is not used).
+workspaces, so a reset instance replays a run exactly. Nothing here reads a clock.
 """
 
 from __future__ import annotations
@@ -60,7 +59,7 @@ from controllers.base import channel_keys
 
 Array = np.ndarray
 
-# DAQP's constraint-sense bits and exit flags (daqp/include/constants.h).
+# DAQP's constraint-sense bit of a soft row, and its exit flags for a solved problem.
 _SOFT = 8
 _EXIT_OPTIMAL = 1
 _EXIT_SOFT_OPTIMAL = 2
@@ -138,36 +137,20 @@ class Limits:
         return bool(np.any(np.isfinite(self.u_min)) or np.any(np.isfinite(self.u_max)))
 
     @property
-    def has_rate(self) -> bool:
-        return bool(np.any(np.isfinite(self.du_max)))
-
-    @property
     def has_output(self) -> bool:
         return bool(np.any(np.isfinite(self.y_min)) or np.any(np.isfinite(self.y_max)))
-
-    def clip_move(self, u: Array, u_prev: Array) -> Array:
-        """u clipped to the rate window around u_prev, then to [u_min, u_max] (a new array).
-
-        Amplitude comes last, so it holds even when u_prev is outside the range by more
-        than a rate step; a NaN entry holds u_prev (clipped), or the range's nearest point
-        to 0 when u_prev is not finite either.
-        """
-        return np.array(
-            _finish(
-                np.asarray(u, dtype=float).tolist(),
-                np.asarray(u_prev, dtype=float).tolist(),
-                self.u_min.tolist(),
-                self.u_max.tolist(),
-                self.du_max.tolist(),
-            )
-        )
 
 
 def _finish(
     u: list[float], u_prev: list[float], lo: list[float], hi: list[float], du: list[float]
 ) -> list[float]:
-    """``Limits.clip_move`` on plain floats: a move has one or two entries, for which
-    numpy's per-call cost would dominate."""
+    """u clipped to the rate window around u_prev, then to [lo, hi], on plain floats (a
+    move has one or two entries, for which numpy's per-call cost would dominate).
+
+    Amplitude comes last, so it holds even when u_prev is outside the range by more than
+    a rate step; a NaN entry holds u_prev (clipped), or the range's nearest point to 0
+    when u_prev is not finite either.
+    """
     out = []
     for v, p, a_lo, a_hi, d in zip(u, u_prev, lo, hi, du, strict=True):
         if v != v:  # NaN
@@ -227,6 +210,40 @@ def _finite_bound(x: float | Array) -> Array:
     return np.clip(np.asarray(x, dtype=float), -_INF, _INF)
 
 
+@dataclass(frozen=True)
+class QpSettings:
+    """How DAQP is run: the softened output rows' weight (1/rho_soft, ``MpcQp._model``),
+    its iteration limit per solve, and whether a solve starts from the last working set."""
+
+    rho_soft: float = 1e-6
+    iter_limit: int = 1000
+    warm_start: bool = True
+
+
+DEFAULT_SETTINGS = QpSettings()
+
+
+def _checked_problem(hess: Array, g: Array, m: int, limits: Limits) -> tuple[Array, Array]:
+    """(Hq, G) as float arrays, their sizes consistent with m inputs and the limits, Hq
+    positive definite."""
+    hess = np.ascontiguousarray(hess, dtype=float)
+    g = np.asarray(g, dtype=float)
+    nv = hess.shape[0]
+    if hess.shape != (nv, nv) or g.ndim != 2 or g.shape[1] != nv or nv % m:
+        raise ValueError(f"inconsistent QP sizes: hess {hess.shape}, g {g.shape}, m {m}")
+    if limits.m != m:
+        raise ValueError(f"the limits are for {limits.m} inputs, the QP for {m}")
+    if g.shape[0] % limits.n:
+        raise ValueError(
+            f"g has {g.shape[0]} rows, not a whole number of steps of {limits.n} outputs"
+        )
+    try:
+        np.linalg.cholesky(hess)
+    except np.linalg.LinAlgError:
+        raise ValueError("the QP's Hessian is not positive definite") from None
+    return hess, g
+
+
 class MpcQp:
     """The QP of §6.4.5 for a positional-input prediction Y = G U + f.
 
@@ -235,7 +252,7 @@ class MpcQp:
     linear term h, the free response f (one per row of g), the applied input u_(k-1) and
     the unconstrained move to fall back on. A caller that computes h and f as affine maps
     of one vector z can have the bounds as maps of z too (``affine_bounds``), compute all
-    of them with one product and call ``solve_prepared``.
+    of them with one product and call ``solve_fast``.
 
     Constraint order (DAQP's): the amplitude bounds of every move (simple bounds), then
     the rate rows (move 0 first, against u_(k-1)), then the output rows.
@@ -247,57 +264,58 @@ class MpcQp:
         g: Array,
         m: int,
         limits: Limits,
-        *,
-        rho_soft: float = 1e-6,
-        iter_limit: int = 1000,
-        warm_start: bool = True,
+        settings: QpSettings = DEFAULT_SETTINGS,
     ) -> None:
-        """Lay out the constraint rows (simple bounds, rate rows, output rows) and their
-        constant bounds. Long on purpose: every row offset below is one of DAQP's array
-        layout, and kept in one place they cannot drift apart."""
-        hess = np.ascontiguousarray(hess, dtype=float)
-        g = np.asarray(g, dtype=float)
+        hess, g = _checked_problem(hess, g, m, limits)
         nv = hess.shape[0]
-        if hess.shape != (nv, nv) or g.ndim != 2 or g.shape[1] != nv or nv % m:
-            raise ValueError(f"inconsistent QP sizes: hess {hess.shape}, g {g.shape}, m {m}")
-        if limits.m != m:
-            raise ValueError(f"the limits are for {limits.m} inputs, the QP for {m}")
-        if g.shape[0] % limits.n:
-            raise ValueError(
-                f"g has {g.shape[0]} rows, not a whole number of steps of {limits.n} outputs"
-            )
-        try:
-            np.linalg.cholesky(hess)
-        except np.linalg.LinAlgError:
-            raise ValueError("the QP's Hessian is not positive definite") from None
         self.m = m
         self.nu = nv // m
         self.limits = limits
-        self.warm_start = warm_start
+        self.settings = settings
         self._hess = hess
         self._hinv = np.linalg.inv(hess)
-        self._rho_soft = float(rho_soft)
-        self._iter_limit = int(iter_limit)
         self._lo = limits.u_min.tolist()
         self._hi = limits.u_max.tolist()
         self._du = limits.du_max.tolist()
-
-        # Simple bounds: the amplitude limits of every move.
+        # Simple bounds: the amplitude limits of every move; then the general rows.
         self._ms = nv if limits.has_amplitude else 0
-        # Rate rows, move j and input i: u_i,(k+j) - u_i,(k+j-1); move 0 against u_(k-1).
-        self._rate_ch = [int(i) for i in np.flatnonzero(np.isfinite(limits.du_max))]
-        rate_rows = []
+        rate_rows = self._rate_rows(nv)
+        self._output_rows(g)
+        a_rows = [*rate_rows, *self._g_out]
+        self._a = np.ascontiguousarray(np.array(a_rows, dtype=float).reshape(len(a_rows), nv))
+        self._r0 = self._ms
+        self._o0 = self._ms + self._n_rate
+        self._constant_bounds(self._o0 + self._n_out)
+        self._chan = self._channels()
+        self._sense_hard = np.zeros(self._bu.size, dtype=np.intc)
+        self._sense_soft = np.zeros(self._bu.size, dtype=np.intc)
+        self._sense_soft[self._o0 :] = _SOFT
+        self._hard: daqp.Model | None
+        self._soft: daqp.Model | None
+        self.reset()
+
+    def _rate_rows(self, nv: int) -> list[Array]:
+        """Rows u_i,(k+j) - u_i,(k+j-1) of the rate-limited inputs i, move by move (move 0
+        against u_(k-1), which enters through the bounds)."""
+        m = self.m
+        self._rate_ch = [int(i) for i in np.flatnonzero(np.isfinite(self.limits.du_max))]
+        rows = []
         for j in range(self.nu):
             for i in self._rate_ch:
                 row = np.zeros(nv)
                 row[j * m + i] = 1.0
                 if j:
                     row[(j - 1) * m + i] = -1.0
-                rate_rows.append(row)
-        self._n_rate = len(rate_rows)
-        # Output rows: the predicted steps some input move reaches, of limited outputs.
-        n_y = limits.n
-        out_of_row = np.arange(g.shape[0]) % n_y
+                rows.append(row)
+        self._n_rate = len(rows)
+        return rows
+
+    def _output_rows(self, g: Array) -> None:
+        """The predicted steps some input move reaches, of outputs with a limit: their G
+        rows, their limits (DAQP's infinity for a missing side) and how to pick their free
+        response."""
+        limits = self.limits
+        out_of_row = np.arange(g.shape[0]) % limits.n
         limited = np.isfinite(limits.y_min) | np.isfinite(limits.y_max)
         if limits.has_output:
             scale = float(np.max(np.abs(g), initial=0.0))
@@ -305,17 +323,24 @@ class MpcQp:
             self._out_rows = np.flatnonzero(reach & limited[out_of_row])
         else:
             self._out_rows = np.zeros(0, dtype=int)
-        self._y_hi_rows = _finite_bound(limits.y_max[out_of_row[self._out_rows]])
-        self._y_lo_rows = _finite_bound(limits.y_min[out_of_row[self._out_rows]])
-        self._g_out = np.ascontiguousarray(g[self._out_rows])
-        self._n_out = int(self._out_rows.size)
-        a_rows = [*rate_rows, *self._g_out]
-        self._a = np.ascontiguousarray(np.array(a_rows, dtype=float).reshape(len(a_rows), nv))
-        self._r0 = self._ms
-        self._o0 = self._ms + self._n_rate
-        n_c = self._o0 + self._n_out
+        rows = self._out_rows
+        self._y_hi_rows = _finite_bound(limits.y_max[out_of_row[rows]])
+        self._y_lo_rows = _finite_bound(limits.y_min[out_of_row[rows]])
+        self._g_out = np.ascontiguousarray(g[rows])
+        self._n_out = int(rows.size)
+        # Which output rows have an upper (lower) limit; the others keep DAQP's infinity.
+        self._y_hi_finite = self._y_hi_rows < _INF
+        self._y_lo_finite = self._y_lo_rows > -_INF
+        contiguous = bool(rows.size) and np.array_equal(
+            rows, np.arange(rows[0], rows[0] + rows.size)
+        )
+        self._out_sel: slice | Array = (
+            slice(int(rows[0]), int(rows[0]) + int(rows.size)) if contiguous else rows
+        )
 
-        # Constant parts of the bounds; each tick changes move 0's rate rows and the outputs.
+    def _constant_bounds(self, n_c: int) -> None:
+        """The bounds' constant parts; each tick changes move 0's rate rows and the outputs."""
+        limits = self.limits
         self._bu = np.zeros(n_c)
         self._bl = np.zeros(n_c)
         if self._ms:
@@ -328,32 +353,15 @@ class MpcQp:
         self._bl[self._o0 :] = self._y_lo_rows
         self._const_bu = self._bu.copy()
         self._const_bl = self._bl.copy()
-        # Which output rows have an upper (lower) limit; the others keep DAQP's infinity.
-        self._y_hi_finite = self._y_hi_rows < _INF
-        self._y_lo_finite = self._y_lo_rows > -_INF
-        rows_out = self._out_rows
-        contiguous = bool(rows_out.size) and np.array_equal(
-            rows_out, np.arange(rows_out[0], rows_out[0] + rows_out.size)
-        )
-        self._out_sel: slice | Array = (
-            slice(int(rows_out[0]), int(rows_out[0]) + int(rows_out.size))
-            if contiguous
-            else rows_out
-        )
-        # Per input: its range, its rate and the distance below which a solved move is
-        # put on an edge of its window (``_move``).
-        self._chan: list[tuple[float, float, float, float]] = []
-        for i in range(m):
+
+    def _channels(self) -> list[tuple[float, float, float, float]]:
+        """Per input: its range, its rate and the distance below which a solved move is
+        put on an edge of its window (``_window``)."""
+        chan = []
+        for i in range(self.m):
             finite = [abs(v) for v in (self._lo[i], self._hi[i], self._du[i]) if math.isfinite(v)]
-            tol = _SNAP * max([1.0, *finite])
-            self._chan.append((self._lo[i], self._hi[i], self._du[i], tol))
-        self._sense_hard = np.zeros(n_c, dtype=np.intc)
-        self._sense_soft = np.zeros(n_c, dtype=np.intc)
-        self._sense_soft[self._o0 :] = _SOFT
-        self._last: tuple[Array, Array, Array] = (np.zeros(nv), self._bu, self._bl)
-        self._hard: daqp.Model | None
-        self._soft: daqp.Model | None
-        self.reset()
+            chan.append((self._lo[i], self._hi[i], self._du[i], _SNAP * max([1.0, *finite])))
+        return chan
 
     @property
     def n_constraints(self) -> int:
@@ -363,18 +371,13 @@ class MpcQp:
     def n_output_rows(self) -> int:
         return self._n_out
 
-    @property
-    def output_rows(self) -> Array:
-        """Indices (rows of g) of the predicted steps the output limits apply to."""
-        return self._out_rows.copy()
-
     def _model(self, sense: Array) -> daqp.Model:
         model = daqp.Model()
         # The Hessian is positive definite (checked): no proximal iterations.
         model.settings = {
             "eps_prox": 0.0,
-            "iter_limit": self._iter_limit,
-            "rho_soft": self._rho_soft,
+            "iter_limit": self.settings.iter_limit,
+            "rho_soft": self.settings.rho_soft,
         }
         flag, _ = model.setup(
             self._hess,
@@ -393,7 +396,7 @@ class MpcQp:
             # that a nearly singular Hessian (lambda = 0) makes long would then be let
             # off far more lightly than others, and the softened move can heat a
             # chamber that is already above its limit.
-            rho = np.where(sense & _SOFT, self._rho_soft, 0.0)
+            rho = np.where(sense & _SOFT, self.settings.rho_soft, 0.0)
             model.soft_weights(rho_l=rho, rho_u=rho.copy())
         return model
 
@@ -405,7 +408,7 @@ class MpcQp:
         self._soft = self._model(self._sense_soft) if self._n_out else None
         # Whether the next solve starts from no working set: after a failure, and
         # always without warm starts (a fresh workspace is cold already).
-        self._always_cold = not self.warm_start
+        self._always_cold = not self.settings.warm_start
         self._cold_hard = self._always_cold
         self._cold_soft = self._always_cold
         # The last solve's outcome (see ``solve_fast``).
@@ -449,23 +452,16 @@ class MpcQp:
         """The move for this tick, by the first path of the module docstring that works."""
         up: list[float] = np.asarray(u_prev, dtype=float).tolist()
         bu, bl = self.bounds(free, up)
-        return self.solve_prepared(np.ascontiguousarray(h, dtype=float), bu, bl, up, fallback)
-
-    def solve_prepared(
-        self, h: Array, bu: Array, bl: Array, u_prev: list[float], fallback: Array
-    ) -> QpResult:
-        """``solve`` with the bounds already computed (contiguous float arrays, used by
-        DAQP in place until the next call)."""
-        self._last = (h, bu, bl)
-        u = self.solve_fast(h, bu, bl, u_prev, fallback)
+        u = self.solve_fast(np.ascontiguousarray(h, dtype=float), bu, bl, up, fallback)
         return QpResult(u, self.plan, self.status, self.iterations, self.exitflag)
 
     def solve_fast(
         self, h: Array, bu: Array, bl: Array, u_prev: list[float], fallback: Array
     ) -> list[float]:
-        """``solve_prepared`` returning only the move; the plan, the path, the iterations
-        and DAQP's flag are left in ``plan``, ``status``, ``iterations`` and ``exitflag``.
-        (No result object is made: this runs every tick.)"""
+        """``solve`` with the bounds already computed (contiguous float arrays, which DAQP
+        reads in place), returning only the move; the plan, the path, the iterations and
+        DAQP's flag are left in ``plan``, ``status``, ``iterations`` and ``exitflag``. (No
+        result object is made: this runs every tick.)"""
         hard = self._hard
         if hard is None:
             x = -(self._hinv @ h)
@@ -522,21 +518,29 @@ class MpcQp:
             np.asarray(fallback, dtype=float).tolist(), u_prev, self._lo, self._hi, self._du
         )
 
-    def problem(self) -> tuple[Array, Array, Array, Array, Array, int]:
-        """(Hq, A, h, upper, lower, ms) of the last ``solve`` or ``solve_prepared``, as
-        DAQP received them (copies): for benchmarks and diagnosis. (``solve_fast`` leaves
-        this alone; ``AffineQp.problem`` is its counterpart.)"""
-        h, bu, bl = self._last
-        return self._hess.copy(), self._a.copy(), np.array(h), bu.copy(), bl.copy(), self._ms
+    def matrices(self) -> tuple[Array, Array, int]:
+        """(Hq, A, ms) as DAQP holds them (copies): the Hessian, the general constraint
+        rows and the number of simple bounds, for ``AffineQp.problem``."""
+        return self._hess.copy(), self._a.copy(), self._ms
 
-    def output_violation(self, x: Array, free: Array) -> float:
-        """Largest violation of the output limits by the plan x (0 when within)."""
-        if not self._n_out:
-            return 0.0
-        y = self._g_out @ x + free[self._out_sel]
-        over = np.where(self._y_hi_finite, y - self._y_hi_rows, 0.0)
-        under = np.where(self._y_lo_finite, self._y_lo_rows - y, 0.0)
-        return float(max(np.max(over), np.max(under), 0.0))
+
+@dataclass(frozen=True)
+class TickMaps:
+    """The affine maps of z that one constrained tick evaluates (``AffineQp``).
+
+    state_z: the new carried state; h_z: the QP's linear term; free_z: the free response
+    (one row per row of g); u_prev_z: u_(k-1) (m rows); one_z: the constant 1 (a row that
+    picks it); unc_z: the unconstrained move to fall back on; extra_z: rows reported
+    beside the move (a prediction, an innovation).
+    """
+
+    state_z: Array
+    h_z: Array
+    free_z: Array
+    u_prev_z: Array
+    one_z: Array
+    unc_z: Array
+    extra_z: Array
 
 
 class AffineQp:
@@ -552,31 +556,20 @@ class AffineQp:
     again (``state_z`` gives the state rows, ``one_z`` the constant's). The product is
     written into the other of two buffers, which then holds both this tick's results
     (DAQP reads h and the bounds where they lie) and the next tick's z: nothing is copied.
-    ``extra_z`` rows are for telemetry (a prediction, an innovation).
     """
 
-    def __init__(
-        self,
-        qp: MpcQp,
-        *,
-        state_z: Array,
-        h_z: Array,
-        free_z: Array,
-        u_prev_z: Array,
-        one_z: Array,
-        unc_z: Array,
-        extra_z: Array,
-    ) -> None:
+    def __init__(self, qp: MpcQp, maps: TickMaps) -> None:
+        one_z = maps.one_z
         nz = one_z.size
-        ns = state_z.shape[0]
+        ns = maps.state_z.shape[0]
         i1 = int(np.flatnonzero(one_z)[0])
         if one_z[i1] != 1.0 or np.count_nonzero(one_z) != 1:
             raise ValueError("one_z must pick the constant entry of z")
         next_z = np.zeros((nz, nz))
-        next_z[:ns] = state_z
+        next_z[:ns] = maps.state_z
         next_z[i1, i1] = 1.0
-        bu_z, bl_z = qp.affine_bounds(free_z, u_prev_z, one_z)
-        blocks = [next_z, h_z, bu_z, bl_z, unc_z, extra_z]
+        bu_z, bl_z = qp.affine_bounds(maps.free_z, maps.u_prev_z, one_z)
+        blocks = [next_z, maps.h_z, bu_z, bl_z, maps.unc_z, maps.extra_z]
         self.qp = qp
         self._t = np.ascontiguousarray(np.vstack(blocks))
         edges = np.cumsum([0] + [b.shape[0] for b in blocks])
@@ -588,62 +581,17 @@ class AffineQp:
         )
         self._i1 = i1
         self._cur = 0
-        m = u_prev_z.shape[0]
+        m = maps.u_prev_z.shape[0]
         self._u_keys = channel_keys("u_c", m)
         self._unc_keys = channel_keys("u_unc", m)
         self.z: Array = self._views[0][0]
         self.u: list[float] = []
-
-    @classmethod
-    def of(
-        cls,
-        hess: Array,
-        g: Array,
-        limits: Limits,
-        n_outputs: int,
-        *,
-        state_z: Array,
-        h_z: Array,
-        free_z: Array,
-        u_prev_z: Array,
-        one_z: Array,
-        unc_z: Array,
-        extra_z: Array,
-        rho_soft: float = 1e-6,
-        iter_limit: int = 1000,
-        warm_start: bool = True,
-    ) -> AffineQp:
-        """The QP of ``hess`` and ``g`` under ``limits`` (checked against the model's
-        inputs, the columns of u_prev_z's rows, and its ``n_outputs``) and its tick."""
-        m = u_prev_z.shape[0]
-        if limits.m != m or limits.n != n_outputs:
-            raise ValueError(
-                f"the limits are for {limits.m} inputs and {limits.n} outputs, the model "
-                f"has {m} and {n_outputs}"
-            )
-        qp = MpcQp(
-            hess, g, m, limits, rho_soft=rho_soft, iter_limit=iter_limit, warm_start=warm_start
-        )
-        return cls(
-            qp,
-            state_z=state_z,
-            h_z=h_z,
-            free_z=free_z,
-            u_prev_z=u_prev_z,
-            one_z=one_z,
-            unc_z=unc_z,
-            extra_z=extra_z,
-        )
 
     # The views of the current buffer: what the last step computed (``z``, this tick's
     # z to fill, is an attribute: it is read every tick).
     @property
     def state(self) -> Array:
         return self._views[self._cur][1]
-
-    @property
-    def h(self) -> Array:
-        return self._views[self._cur][2]
 
     @property
     def unc(self) -> Array:
@@ -657,19 +605,9 @@ class AffineQp:
         """(Hq, A, h, upper, lower, ms) of the last step, as DAQP received them (copies;
         before any step, h = 0 and the bounds' constant parts): for benchmarks and
         diagnosis."""
-        hess, a, _, _, _, ms = self.qp.problem()
+        hess, a, ms = self.qp.matrices()
         _, _, h, bu, bl, _, _ = self._views[self._cur]
         return hess, a, h.copy(), bu.copy(), bl.copy(), ms
-
-    def last_z(self) -> Array:
-        """The z of the last step (a view, valid until the next step)."""
-        return self._views[1 - self._cur][0]
-
-    @property
-    def result(self) -> QpResult:
-        """The last step's move, plan, path, iterations and DAQP flag."""
-        q = self.qp
-        return QpResult(list(self.u), q.plan, q.status, q.iterations, q.exitflag)
 
     def reset(self, state: Array, u0: Array) -> None:
         """Fresh workspaces, z at the given carried state, the unconstrained move at u0."""
@@ -709,4 +647,13 @@ class AffineQp:
         return snap
 
 
-__all__ = ["AffineQp", "Limits", "MpcQp", "QpResult", "QpStatus"]
+__all__ = [
+    "DEFAULT_SETTINGS",
+    "AffineQp",
+    "Limits",
+    "MpcQp",
+    "QpResult",
+    "QpSettings",
+    "QpStatus",
+    "TickMaps",
+]

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controllers import poly
-from controllers.arrays import floats
+from controllers.arrays import floats, siso_point
 from controllers.filters import Iir
 
 Array = np.ndarray
@@ -127,25 +127,15 @@ def filter_denominator(
     return den
 
 
-def design(
-    num: Sequence[float] | Array,
-    den: Sequence[float] | Array,
-    delay_steps: int,
-    *,
-    closed_loop_poles: Sequence[float] | None = None,
-    f1: Sequence[float] | None = None,
-    f2: Sequence[float] | None = None,
-    filter_den: Array,
-    keep_poles: Sequence[complex] = (),
-) -> SdtcDesign:
-    """Design an SDTC for Gn = num/den with d = delay_steps (num[0] must be 0).
-
-    Long on purpose: it follows chapter 3 step by step, primary controller (3.5)-(3.10),
-    then the filter and S, each checked where the thesis introduces it.
-    """
-    n, dd, d = poly.delayed_model(np.asarray(num), np.asarray(den), delay_steps)
-
-    # Primary controller (3.5)-(3.10).
+def _primary(
+    n: Array,
+    dd: Array,
+    closed_loop_poles: Sequence[float] | None,
+    f1: Sequence[float] | None,
+    f2: Sequence[float] | None,
+) -> tuple[Array, Array, Array, float]:
+    """(F1, F2, T, Kr) of the primary controller, (3.5)-(3.10): D (1 + F1) + N F2 = T
+    by pole placement, or F1 and F2 as given; Kr = T(1) / N(1)."""
     if closed_loop_poles is not None:
         t = poly.from_roots([complex(r) for r in closed_loop_poles])
         need = (len(dd) - 1) + (len(n) - 1) - 1
@@ -165,9 +155,14 @@ def design(
     n1 = float(np.sum(n))
     if abs(n1) < 1e-12 * float(np.max(np.abs(n))):
         raise ValueError("the model has a zero at z = 1: no steady-state tracking is possible")
-    kr = float(np.sum(t)) / n1
+    return f1_p, f2_p, t, float(np.sum(t)) / n1
 
-    # Which poles V cancels.
+
+def _split_poles(
+    dd: Array, keep_poles: Sequence[complex]
+) -> tuple[list[tuple[complex, int]], list[tuple[complex, int]]]:
+    """(cancelled, kept): the poles of D (with multiplicities) that V cancels, and the
+    stable ones listed in keep_poles, which S keeps."""
     pole_groups = poly.cluster_roots(poly.roots(dd))
     keep = [complex(p) for p in keep_poles]
     cancelled: list[tuple[complex, int]] = []
@@ -191,8 +186,14 @@ def design(
                 f"keep_poles: {_fmt(k)} is not a pole of the model (its poles: {poles}; "
                 f"matched within {_POLE_MATCH_TOL:g} relative)"
             )
+    return cancelled, kept
 
-    # Conditions (3.12)-(3.14) on W = T Vden - N z^-d Vnum.
+
+def _filter_numerator(
+    n: Array, d: int, t: Array, filter_den: Array, cancelled: list[tuple[complex, int]]
+) -> Array:
+    """Vnum from the conditions (3.12)-(3.14) on W = T Vden - N z^-d Vnum: a root of the
+    pole's multiplicity at each cancelled pole, one more at z = 1."""
     conditions: dict[complex, int] = {}
     for p, m in cancelled:
         if p.imag < 0:
@@ -212,7 +213,27 @@ def design(
         r, b = poly.taylor_rows(columns, [t, filter_den], pz, m)
         rows_l.append(r)
         b_l.append(b)
-    v_num = poly.solve_conditions(np.vstack(rows_l), np.concatenate(b_l))
+    return poly.solve_conditions(np.vstack(rows_l), np.concatenate(b_l))
+
+
+def design(
+    num: Sequence[float] | Array,
+    den: Sequence[float] | Array,
+    delay_steps: int,
+    *,
+    closed_loop_poles: Sequence[float] | None = None,
+    f1: Sequence[float] | None = None,
+    f2: Sequence[float] | None = None,
+    filter_den: Array,
+    keep_poles: Sequence[complex] = (),
+) -> SdtcDesign:
+    """Design an SDTC for Gn = num/den with d = delay_steps (num[0] must be 0), following
+    chapter 3: the primary controller (3.5)-(3.10), the poles V cancels, the filter
+    (3.12)-(3.14), then S of Fig. 23."""
+    n, dd, d = poly.delayed_model(np.asarray(num), np.asarray(den), delay_steps)
+    f1_p, f2_p, t, kr = _primary(n, dd, closed_loop_poles, f1, f2)
+    cancelled, kept = _split_poles(dd, keep_poles)
+    v_num = _filter_numerator(n, d, t, filter_den, cancelled)
 
     # S with the cancellations done exactly: q spans the dead time, so Dc is divided out
     # root by root (O(d·n)), not by a solve on q's convolution matrix (O(d^2) memory).
@@ -293,8 +314,7 @@ class Sdtc:
 
     def reset(self, y0: Array, u0: Array) -> None:
         """Steady state at (y0, u0): with r = y0 the next request is u0 (1 + S(1) = 0)."""
-        y = float(np.asarray(y0).reshape(-1)[0])
-        u = float(np.asarray(u0).reshape(-1)[0])
+        y, u = siso_point(y0, u0)
         self._v.reset(y)
         self._s.reset(u)
         self._unsat = u

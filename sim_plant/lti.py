@@ -66,10 +66,6 @@ class DiscreteTF:
         object.__setattr__(self, "den", _trim(den))
         object.__setattr__(self, "delay", int(self.delay))
 
-    @property
-    def order(self) -> int:
-        return max(self.den.size - 1, 0)
-
     def dc_gain(self) -> float:
         """G(1); +-inf for an integrating element."""
         n1 = float(np.sum(self.num))
@@ -81,9 +77,6 @@ class DiscreteTF:
     def poles(self) -> Array:
         """Roots in z of D(z^-1)."""
         return poly_roots(self.den)
-
-    def is_zero(self) -> bool:
-        return not np.any(self.num)
 
 
 @dataclass(frozen=True)

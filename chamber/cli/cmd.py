@@ -7,10 +7,10 @@ router, with ``--user`` and ``--password-file``), sends VALUE as the payload of 
 ``tls/`` endpoint, ``--tls-ca`` names the CA that signed the router's certificate, and
 ``--tls-cert`` with ``--tls-key`` this client's own for mutual TLS.
 
-VALUE is sent as typed: JSON or plain text, in the formats chamber.telemetry.zenoh.sink
-documents (``25``, ``"[25, 30]"``, ``"manual 0.4"``, ``"start anneal"``; reset-alarm takes
-none). It is checked here first with the service's own rules, so that a typo is a usage
-error before anything is sent.
+VALUE is sent as typed: JSON or plain text, in the forms of the operator-command grammar
+(chamber.runtime.commands: ``25``, ``"[25, 30]"``, ``"manual 0.4"``, ``"start anneal"``;
+reset-alarm takes none). It is checked here first with that grammar, the one the service
+judges it by, so that a typo is a usage error before anything is sent.
 
 Exit status:
     0  the service accepted the command (its message on stdout)
@@ -30,9 +30,9 @@ from dataclasses import dataclass
 from typing import Any, TextIO
 
 from chamber.common import ids, inputs
+from chamber.runtime import commands
 from chamber.telemetry import records
 from chamber.telemetry.zenoh import session as zenoh_session
-from chamber.telemetry.zenoh.sink import VERBS, PayloadError, parse_command
 
 OK, REFUSED, USAGE, NO_ANSWER = 0, 1, 2, 3
 DEFAULT_TIMEOUT_S = 5.0
@@ -83,16 +83,15 @@ def request(
     tls_key: str | None = None,
 ) -> Request:
     """Validate the command line; UsageError names what is wrong."""
-    if verb not in VERBS:
-        raise UsageError(f"unknown command {verb!r} (use one of {', '.join(VERBS)})")
+    if verb not in commands.VERBS:
+        raise UsageError(f"unknown command {verb!r} (use one of {', '.join(commands.VERBS)})")
     if value is None and verb != "reset-alarm":
         raise UsageError(f"{verb} needs a VALUE")
     text = "" if value is None else value
     try:
-        parse_command(verb, text.encode("utf-8", "surrogatepass"))
-    except PayloadError as exc:
-        message = str(exc)
-        raise UsageError(message if message.startswith(verb) else f"{verb}: {message}") from None
+        commands.parse_payload(verb, text)
+    except commands.CommandError as exc:
+        raise UsageError(commands.refusal(verb, exc)) from None
     id_problem = ids.problem(chamber)
     if id_problem is not None:
         raise UsageError(f"--chamber {id_problem}")

@@ -17,9 +17,16 @@ import numpy as np
 from chamber.config import (
     ConfigError,
     ControllerSection,
+    DecentralizedSection,
+    GpcDtcSection,
+    GpcMrSection,
+    GpcSection,
     LimitsSection,
     LoopConfig,
     ModelSection,
+    PidSection,
+    PredictiveSection,
+    SdtcSection,
 )
 from chamber.runtime.safety import HeaterCheck, SafetyLimits
 from controllers import analysis, carima, gpc, gpc_dtc, gpc_mr, pid, sdtc
@@ -213,6 +220,7 @@ def _require_siso(model: lti.DiscreteModel, kind: str, instead: str) -> None:
 def _make_sdtc(
     s: ControllerSection, model: lti.DiscreteModel, ts: float, u_min: Array, u_max: Array
 ) -> tuple[Controller, dict[str, Any]]:
+    assert isinstance(s, SdtcSection)
     _require_siso(model, "sdtc", "gpc-dtc")
     g = model.element()
     if s.filter_poles is not None:
@@ -238,7 +246,7 @@ def _make_pid(
     s: ControllerSection, model: lti.DiscreteModel, ts: float, u_min: Array, u_max: Array
 ) -> tuple[Controller, dict[str, Any]]:
     _require_siso(model, "pid", "decentralized")
-    assert s.kp is not None
+    assert isinstance(s, PidSection) and s.kp is not None
     c = pid.Pid(
         s.kp,
         s.ti,
@@ -255,6 +263,7 @@ def _make_pid(
 def _make_decentralized(
     s: ControllerSection, model: lti.DiscreteModel, ts: float, u_min: Array, u_max: Array
 ) -> tuple[Controller, dict[str, Any]]:
+    assert isinstance(s, DecentralizedSection)
     p, m = model.n_outputs, model.n_inputs
     loops = s.loops or []
     if p != m:
@@ -283,6 +292,7 @@ def _make_gpc(
     s: ControllerSection, model: lti.DiscreteModel, ts: float, u_min: Array, u_max: Array
 ) -> tuple[Controller, dict[str, Any]]:
     _require_siso(model, "gpc", "gpc-dtc")
+    assert isinstance(s, GpcSection)
     assert isinstance(s.horizon, int) and not isinstance(s.lambda_, list)
     g = model.element()
     nu = 1 if s.control_horizon is None else s.control_horizon
@@ -299,7 +309,7 @@ def _make_gpc(
 def _make_gpc_dtc(
     s: ControllerSection, model: lti.DiscreteModel, ts: float, u_min: Array, u_max: Array
 ) -> tuple[Controller, dict[str, Any]]:
-    assert isinstance(s.horizon, list) and s.beta is not None
+    assert isinstance(s, GpcDtcSection) and isinstance(s.horizon, list) and s.beta is not None
     rows = model.elements
     d = gpc_dtc.design(
         [[e.num for e in row] for row in rows],
@@ -320,7 +330,7 @@ def _make_gpc_dtc(
 
 
 def _qp_limits(
-    s: ControllerSection, model: lti.DiscreteModel, u_min: Array, u_max: Array
+    s: PredictiveSection, model: lti.DiscreteModel, u_min: Array, u_max: Array
 ) -> Limits | None:
     """The constrained form's limits, or None when no limit is given (docs/contract.md §2:
     any of u_min, u_max, du_max, y_min, y_max turns the QP on)."""
@@ -366,7 +376,8 @@ def _make_gpc_mr(
             "gpc-mr controls one output with two inputs (u1 the cheap one, u2 the "
             f"expensive one); the model is {p} x {m}"
         )
-    assert isinstance(s.horizon, int) and s.control_horizon is not None and s.r2 is not None
+    assert isinstance(s, GpcMrSection) and s.r2 is not None
+    assert isinstance(s.horizon, int) and s.control_horizon is not None
     row = [(e.num, e.den, e.delay) for e in model.elements[0]]
     d = gpc_mr.design(
         row,
@@ -427,7 +438,8 @@ def design_bytes(section: ControllerSection, model: lti.DiscreteModel) -> tuple[
 
 def check_horizons(section: ControllerSection, source: str, key: str) -> None:
     """Refuse a prediction horizon over ``MAX_HORIZON`` samples (loops included)."""
-    values = section.horizon if isinstance(section.horizon, list) else [section.horizon]
+    horizon = section.horizon if isinstance(section, PredictiveSection) else None
+    values = horizon if isinstance(horizon, list) else [horizon]
     for h in values:
         if isinstance(h, int) and h > MAX_HORIZON:
             raise ConfigError(
@@ -435,7 +447,8 @@ def check_horizons(section: ControllerSection, source: str, key: str) -> None:
                 f"{key}.horizon",
                 f"{h} samples; a prediction horizon is at most {MAX_HORIZON} samples",
             )
-    for i, loop in enumerate(section.loops or []):
+    loops = section.loops if isinstance(section, DecentralizedSection) else None
+    for i, loop in enumerate(loops or []):
         check_horizons(loop, source, f"{key}.loops[{i}]")
 
 
@@ -468,12 +481,12 @@ def _driver(need: int, without_delay: int) -> tuple[int, str | None]:
     return need, ("horizon" if 2 * without_delay >= need else None)
 
 
-def _constrained(s: ControllerSection) -> bool:
+def _constrained(s: PredictiveSection) -> bool:
     """The QP form: any limit given (docs/contract.md §2, as in ``_qp_limits``)."""
     return any(v is not None for v in (s.u_min, s.u_max, s.du_max, s.y_min, s.y_max))
 
 
-def _has_output_limits(s: ControllerSection) -> bool:
+def _has_output_limits(s: PredictiveSection) -> bool:
     return s.y_min is not None or s.y_max is not None
 
 
@@ -488,7 +501,7 @@ def _size_pid(s: ControllerSection, model: lti.DiscreteModel) -> tuple[int, str 
 
 def _size_gpc(s: ControllerSection, model: lti.DiscreteModel) -> tuple[int, str | None]:
     g = model.element()
-    assert isinstance(s.horizon, int)
+    assert isinstance(s, GpcSection) and isinstance(s.horizon, int)
     big_n, nu = s.horizon, s.control_horizon or 1
     qp, out_rows = _constrained(s), s.horizon if _has_output_limits(s) else 0
 
@@ -502,7 +515,7 @@ def _size_gpc(s: ControllerSection, model: lti.DiscreteModel) -> tuple[int, str 
 
 
 def _size_gpc_dtc(s: ControllerSection, model: lti.DiscreteModel) -> tuple[int, str | None]:
-    assert isinstance(s.horizon, list)
+    assert isinstance(s, GpcDtcSection) and isinstance(s.horizon, list)
     rows = model.elements
     num = [[e.num for e in row] for row in rows]
     den = [[e.den for e in row] for row in rows]
@@ -526,6 +539,7 @@ def _size_gpc_dtc(s: ControllerSection, model: lti.DiscreteModel) -> tuple[int, 
 
 
 def _size_gpc_mr(s: ControllerSection, model: lti.DiscreteModel) -> tuple[int, str | None]:
+    assert isinstance(s, GpcMrSection)
     assert isinstance(s.horizon, int) and s.control_horizon is not None
     row = model.elements[0]
     big_n, nu = s.horizon, s.control_horizon
@@ -543,6 +557,7 @@ def _size_gpc_mr(s: ControllerSection, model: lti.DiscreteModel) -> tuple[int, s
 
 def _size_decentralized(s: ControllerSection, model: lti.DiscreteModel) -> tuple[int, str | None]:
     # The loops' designs are all kept: their sizes add up; the largest names the key.
+    assert isinstance(s, DecentralizedSection)
     loops = s.loops or []
     pairing = [j - 1 for j in s.pairing] if s.pairing is not None else list(range(len(loops)))
     total, top, top_key = 0, -1, None

@@ -4,8 +4,12 @@ real drivers from the config's [driver], [[channels]] and [[actuators]].
 ``DRIVERS`` is the one place a ``[driver] type`` becomes a builder (and names the key a
 device error is reported under); ``chamber.service.run``, ``chamber.service.safe_off`` and
 ``chamber.service.startup`` all go through it. The drivers take plain dataclasses; this module
-maps the validated config onto them and turns every problem into a ConfigError naming
-the file and the key, at load time, so a service never starts half-configured.
+maps the validated config onto them. What the file alone decides is checked at load
+(chamber.config.drivers: each type's keys, the calibrations, a serial driver's reconnect
+attempts); what the device's own rules decide (a USB-6009's input ranges, terminals and
+lines, a serial device's channel numbers) is checked here, as the driver is built, which
+``check-config`` does too: every problem a ConfigError naming the file and the key, so a
+service never starts half-configured.
 
 Time: ``[driver] reconnect.backoff`` is in the file's ``time_unit``, like every time in
 the file but the ``..._s`` keys; it is converted to seconds here, once, for every driver
@@ -18,10 +22,9 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 from chamber.compose import app
-from chamber.config import ConfigError, LoopConfig
+from chamber.config import ChannelSection, ConfigError, LoopConfig, SerialSection, Usb6009Section
 from drivers import calibration, usb6009
 from drivers.base import Driver
 from drivers.channel_map import ChannelMap
@@ -30,7 +33,19 @@ from drivers.reconnect import ReconnectPolicy
 from drivers.serial_device import BACKOFF_CAP
 from sim_plant.plant import Actuators
 
-Builder = Callable[[LoopConfig, app.Built, app.ServiceParts, app.Scenario | None, str], Driver]
+
+@dataclass(frozen=True)
+class Composed:
+    """What a driver is built from: the file, the loop composed from it, the scenario."""
+
+    cfg: LoopConfig
+    built: app.Built
+    parts: app.ServiceParts
+    scenario: app.Scenario | None
+    source: str
+
+
+Builder = Callable[[Composed], Driver]
 
 
 @dataclass(frozen=True)
@@ -52,7 +67,7 @@ def make_driver(
     kind = DRIVERS.get(cfg.driver.type)
     if kind is None:
         raise ConfigError(source, "driver.type", f"unknown driver {cfg.driver.type!r}")
-    return kind.build(cfg, built, parts, scenario, source)
+    return kind.build(Composed(cfg, built, parts, scenario, source))
 
 
 def device_key(cfg: LoopConfig) -> str:
@@ -69,19 +84,13 @@ def reconnect_policy(cfg: LoopConfig, backoff_cap: float = math.inf) -> Reconnec
     return ReconnectPolicy(rc.attempts, backoff_s, backoff_max_s=backoff_s * backoff_cap)
 
 
-def _emulated(
-    cfg: LoopConfig,
-    built: app.Built,
-    parts: app.ServiceParts,
-    scenario: app.Scenario | None,
-    source: str,
-) -> Driver:
+def _emulated(c: Composed) -> Driver:
     return EmulatedDriver(
-        app.make_plant(built),
-        Actuators(parts.physical_min, parts.physical_max),
-        disturbance=None if scenario is None else scenario.disturbance.at,
-        noise=None if scenario is None else scenario.make_noise(),
-        u_safe=parts.u_safe,
+        app.make_plant(c.built),
+        Actuators(c.parts.physical_min, c.parts.physical_max),
+        disturbance=None if c.scenario is None else c.scenario.disturbance.at,
+        noise=None if c.scenario is None else c.scenario.make_noise(),
+        u_safe=c.parts.u_safe,
     )
 
 
@@ -97,91 +106,23 @@ def _needs_io(cfg: LoopConfig, source: str) -> None:
 def _serial(device: str) -> Builder:
     """The builder of a serial driver class (``module:Class``), imported when used."""
 
-    def build(
-        cfg: LoopConfig,
-        built: app.Built,
-        parts: app.ServiceParts,
-        scenario: app.Scenario | None,
-        source: str,
-    ) -> Driver:
+    def build(c: Composed) -> Driver:
         import importlib
 
         module, name = device.split(":")
-        _needs_io(cfg, source)
-        return make_serial_driver(getattr(importlib.import_module(module), name), cfg, source)
+        _needs_io(c.cfg, c.source)
+        return make_serial_driver(getattr(importlib.import_module(module), name), c.cfg, c.source)
 
     return build
 
 
-def _cal(spec: Any, key: str, source: str) -> calibration.Calibration:
-    if spec is None:
-        raise ConfigError(source, key, "an analog input needs a calibration")
-    try:
-        return calibration.from_spec(spec.model_dump(exclude_none=True))
-    except ValueError as exc:
-        raise ConfigError(source, key, str(exc)) from None
-
-
-def _usb6009(
-    cfg: LoopConfig,
-    built: app.Built,
-    parts: app.ServiceParts,
-    scenario: app.Scenario | None,
-    source: str,
-) -> Driver:
+def _usb6009(c: Composed) -> Driver:
+    cfg, source = c.cfg, c.source
+    assert isinstance(cfg.driver, Usb6009Section)  # DRIVERS maps "usb6009" here
     _needs_io(cfg, source)
-    inputs: list[usb6009.AnalogInput] = []
-    for i, ch in enumerate(cfg.channels):
-        key = f"channels[{i}]"
-        if ch.ai is None:
-            raise ConfigError(source, f"{key}.ai", "a usb6009 channel needs ai (ai0 .. ai7)")
-        if ch.range is None:
-            allowed = ", ".join(f"[-{r:g}, {r:g}]" for r in usb6009.RANGES_V[ch.terminal])
-            raise ConfigError(
-                source,
-                f"{key}.range",
-                f"set the input range explicitly ({ch.terminal}: {allowed} V); the "
-                "driver's defaults are wrong for this device",
-            )
-        try:
-            inputs.append(
-                usb6009.AnalogInput(
-                    ch.name,
-                    ch.ai,
-                    ch.terminal,
-                    ch.range[0],
-                    ch.range[1],
-                    _cal(ch.calibration, f"{key}.calibration", source),
-                    temp_from=ch.temp_from,
-                )
-            )
-        except ValueError as exc:
-            raise ConfigError(source, key, str(exc)) from None
-    outputs: list[usb6009.Output] = []
-    for j, act in enumerate(cfg.actuators):
-        key = f"actuators[{j}]"
-        if act.safe != 0.0 or act.range != (0.0, 1.0):
-            raise ConfigError(
-                source, key, "a usb6009 output is a duty in [0, 1] whose safe value is 0"
-            )
-        try:
-            if act.ao is not None:
-                outputs.append(usb6009.AnalogOutputDuty(act.name, act.ao))
-            elif act.line is not None:
-                period = cfg.sample_time if act.period is None else act.period
-                outputs.append(
-                    usb6009.DigitalTimeProportioned(
-                        act.name,
-                        act.line,
-                        period * cfg.seconds_per_unit,
-                        active_low=act.active_low,
-                    )
-                )
-            else:
-                raise ConfigError(source, key, "a usb6009 output needs ao or line")
-        except ValueError as exc:
-            raise ConfigError(source, key, str(exc)) from None
-    assert cfg.driver.device is not None  # checked by DriverSection
+    inputs = [_analog_input(ch, f"channels[{i}]", source) for i, ch in enumerate(cfg.channels)]
+    outputs = [_output(cfg, j, source) for j in range(len(cfg.actuators))]
+    assert cfg.driver.device is not None  # checked by Usb6009Section
     try:
         return usb6009.Usb6009Driver(
             inputs,
@@ -195,6 +136,46 @@ def _usb6009(
         raise ConfigError(source, "driver", str(exc)) from None
 
 
+def _analog_input(ch: ChannelSection, key: str, source: str) -> usb6009.AnalogInput:
+    if ch.ai is None:
+        raise ConfigError(source, f"{key}.ai", "a usb6009 channel needs ai (ai0 .. ai7)")
+    if ch.range is None:
+        allowed = ", ".join(f"[-{r:g}, {r:g}]" for r in usb6009.RANGES_V[ch.terminal])
+        raise ConfigError(
+            source,
+            f"{key}.range",
+            f"set the input range explicitly ({ch.terminal}: {allowed} V); the "
+            "driver's defaults are wrong for this device",
+        )
+    # Every usb6009 channel has a calibration, valid by the library's rules: checked at
+    # load (chamber.config.drivers), so building it cannot fail.
+    assert ch.calibration is not None
+    cal = calibration.from_spec(ch.calibration.spec())
+    try:
+        return usb6009.AnalogInput(
+            ch.name, ch.ai, ch.terminal, ch.range[0], ch.range[1], cal, temp_from=ch.temp_from
+        )
+    except ValueError as exc:
+        raise ConfigError(source, key, str(exc)) from None
+
+
+def _output(cfg: LoopConfig, j: int, source: str) -> usb6009.Output:
+    act, key = cfg.actuators[j], f"actuators[{j}]"
+    if act.safe != 0.0 or act.range != (0.0, 1.0):
+        raise ConfigError(source, key, "a usb6009 output is a duty in [0, 1] whose safe value is 0")
+    try:
+        if act.ao is not None:
+            return usb6009.AnalogOutputDuty(act.name, act.ao)
+        if act.line is not None:
+            period = cfg.sample_time if act.period is None else act.period
+            return usb6009.DigitalTimeProportioned(
+                act.name, act.line, period * cfg.seconds_per_unit, active_low=act.active_low
+            )
+    except ValueError as exc:
+        raise ConfigError(source, key, str(exc)) from None
+    raise ConfigError(source, key, "a usb6009 output needs ao or line")
+
+
 # The one mapping from [driver] type to its builder.
 DRIVERS: dict[str, DriverType] = {
     "emulated": DriverType(_emulated, "driver"),
@@ -204,7 +185,7 @@ DRIVERS: dict[str, DriverType] = {
 }
 
 
-__all__ = ["DRIVERS", "DriverType", "device_key", "make_driver", "reconnect_policy"]
+__all__ = ["DRIVERS", "Composed", "DriverType", "device_key", "make_driver", "reconnect_policy"]
 
 
 # Serial drivers: the TCLab kit and the chamber interface board. Both devices have two
@@ -218,13 +199,11 @@ def make_serial_driver(device_class: Callable[..., Driver], cfg: LoopConfig, sou
     """``device_class`` (TclabDriver, FramedBoardDriver) on the file's port, behind the
     file's channels; chamber.compose.drivers ``DRIVERS`` says which class a type is."""
     d = cfg.driver
-    assert d.port is not None  # checked by DriverSection
-    if d.reconnect.attempts < 1:
-        raise ConfigError(source, "driver.reconnect.attempts", "a serial driver needs >= 1")
+    assert isinstance(d, SerialSection) and d.port is not None  # checked by SerialSection
     device = device_class(
         d.port,
         baudrate=d.baud or BAUD,
-        reply_timeout_s=d.timeout,
+        reply_timeout_s=d.timeout_s,
         reconnect=reconnect_policy(cfg, BACKOFF_CAP),
         time_unit_s=cfg.seconds_per_unit,
     )

@@ -209,10 +209,6 @@ class Safety:
         """Latch an alarm found outside the reading checks (driver fault, overruns...)."""
         self.latched.setdefault((alarm.code, alarm.channel), alarm)
 
-    @property
-    def tripped(self) -> bool:
-        return bool(self.latched)
-
     def active(self) -> list[Alarm]:
         return list(self.latched.values())
 

@@ -1,6 +1,7 @@
-"""Human-readable output of `chamber run`: the demo banner and one fixed-width line a tick.
+"""Human-readable output of `chamber run`: the demo banner, one fixed-width line a tick on
+stdout, and the one-line status systemd shows.
 
-Columns: plant time (the config's unit), then per output the set-point r and the
+Columns of the tick line: plant time (the config's unit), then per output the set-point r and the
 measurement y, then per input the applied value u, the same as a percentage of its
 [u_min, u_max] range ("-" when the range is unbounded) and "sat" = yes when the
 controller's request lay outside that range; last, the number of ticks skipped so far.
@@ -96,6 +97,21 @@ class TickPrinter:
     def _emit(self, text: str) -> None:
         self.out.write(text + "\n")
         self.out.flush()
+
+
+def status_line(tick: Tick, unit: str, faults: Sequence[str] = ()) -> str:
+    """One line for `systemctl status`: the mode, the time, r, y, u, any alarms and any
+    runtime faults (chamber.runtime.health's sources)."""
+
+    def vec(v: np.ndarray) -> str:
+        return ", ".join(f"{x:.4g}" for x in np.asarray(v).reshape(-1))
+
+    alarms = f", alarms: {', '.join(tick.alarms)}" if tick.alarms else ""
+    failing = f", faults: {', '.join(faults)}" if faults else ""
+    return (
+        f"{tick.mode}: t = {tick.t:g} {unit}, r = {vec(tick.r)}, y = {vec(tick.y)}, "
+        f"u = {vec(tick.u_applied)}, {tick.overruns} skipped{alarms}{failing}"
+    )
 
 
 # --------------------------------------------------------------------------- the banner
@@ -204,4 +220,4 @@ def banner(
     return lines
 
 
-__all__ = ["TickPrinter", "banner", "describe_model", "poly_s"]
+__all__ = ["TickPrinter", "banner", "describe_model", "poly_s", "status_line"]

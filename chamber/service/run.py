@@ -1,43 +1,38 @@
-"""`chamber run` and `chamber demo`: config → app.build → driver → loop → console and log.
+"""`chamber run`, `chamber demo` and `chamber check-config`: the service from its checks to
+its exit status.
 
-The plant is the emulated one for now: the file's [plant] (or the model itself) behind an
-EmulatedDriver whose physical input range is the controller's [u_min, u_max], with the
-[scenario]'s input disturbance and measurement noise fed in at the driver.
+Start-up, in order: ``check`` (the flags, the state file and the power-fail decision, the
+loop composed with its driver built but not opened, the state file's and the logs'
+directories, the telemetry endpoints and credentials: a one-line ConfigError, exit 2;
+`chamber check-config` is this and nothing after it), then the driver is opened, and only
+then does anything else start: the CSV and MCAP logs, the state writer, the telemetry,
+the demo's dashboard. A start that fails on its device so leaves nothing behind: no empty
+log, no zenoh session announcing a chamber that never ran, no dashboard process. A device
+that is not there (no port, no NI-DAQmx, no such device) is exit 2, one that is there but
+fails exit 1, each one line naming the config key (chamber.service.startup).
 
-Time: every time in the file and on the command line is in the file's ``time_unit``.
-The loop ticks every ``sample_time`` of plant time, on a clock that runs ``--speed`` times
-faster than real time (real time without --speed; ``chamber demo`` defaults to 60x, an
-hour of chamber time a minute).
+Time: every time in the file and on the command line is in the file's ``time_unit``. The
+loop ticks every ``sample_time`` of plant time, on a clock ``--speed`` times faster than
+real time (real time without it, ``DEMO_SPEED`` for the demo: chamber.service.demo).
 
-When it stops, in order of precedence:
-- ``--duration T``: after the tick at t = T (ticks k = 0 .. round(T / Ts));
-- otherwise, when the file has a [scenario], at the scenario's duration, as simulate does;
-- otherwise it runs until stopped.
-SIGTERM and SIGINT stop it the same clean way at any time: the current tick finishes,
-the actuators go to their safe value, the log is closed, exit 0. A second signal while
-stopping raises KeyboardInterrupt (the outputs are made safe on that path too).
-
-Without a [scenario] the set-point holds the first valid measurement until an operator
+It stops, in order of precedence: with ``--duration T`` after the tick at t = T (ticks
+k = 0 .. round(T / Ts)); else, when the file has a [scenario], at its duration, as
+simulate does; else when stopped. From the first line it prints until the loop has
+stopped, SIGTERM and SIGINT stop it the clean way (chamber.service.signals). Without a
+[scenario] the set-point holds the first valid measurement until an operator or a program
 sets one: starting the service moves nothing.
 
-Output: a header and one line a tick on stdout (chamber.service.console); a one-line summary on
-stderr at the end. With ``--log-dir DIR`` (or ``[service] log_dir``, relative to the
-working directory) a CSV tick log is written there (chamber.runtime.ticklog).
+Output: the demo's banner, a header and one line a tick on stdout (chamber.service.console);
+on stderr where the CSV log goes, and at the end the MCAP files and a summary line. With a
+log directory (``--log-dir``, ``[service] log_dir``, relative to the working directory, or
+the demo's default) the CSV tick log (chamber.runtime.ticklog) and the MCAP logs
+(chamber.service.sinks) go there. Exit status: 0 when the run ends or is stopped, 1 when
+an alarm put it in SAFE or a loop fault stopped it (the outputs are safe either way).
 
-Start-up, in order: ``check`` (the config, the flags, the state file's and the logs'
-directories, the telemetry endpoints and credentials: one-line ConfigError, exit 2; it is
-all `chamber check-config` does), then the driver is opened, and only then does anything
-else start: the CSV and MCAP logs, the state writer, the telemetry session, the demo's
-dashboard. The device goes first, rather than the logs being made lazily at the first
-tick, so that a start that fails on its device leaves nothing at all behind: no empty
-log, no zenoh session announcing a chamber that never ran, no dashboard process. A
-device that is not there (no port, no NI-DAQmx, no such device) is exit 2, one that is
-there but fails exit 1, each one line naming the config key (chamber.service.startup).
-
-At run time, whatever fails without stopping the loop (a telemetry port already taken, a
+Whatever fails at run time without stopping the loop (a telemetry port already taken, a
 router that is down, a full disk under the logs, a state file that cannot be saved) is a
-fault in one registry (chamber.runtime.health): a warning line when it starts, repeated at most
-once a minute while it lasts, a line when it clears, and the failing sources in the
+fault in one registry (chamber.runtime.health): a warning line when it starts, repeated at
+most once a minute while it lasts, a line when it clears, and the failing sources in the
 status payload's ``faults`` and in the systemd status line.
 """
 
@@ -46,18 +41,12 @@ from __future__ import annotations
 import argparse
 import functools
 import math
-import os
-import re
-import signal
-import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from types import FrameType
 from typing import Any, TextIO
 
 import numpy as np
@@ -67,7 +56,20 @@ from chamber.config import ConfigError, LoopConfig
 from chamber.runtime import program
 from chamber.runtime.clock import Clock, MonotonicClock, ScaledClock, StopSignal, VirtualClock
 from chamber.runtime.health import Health
-from chamber.runtime.loop import Loop, LoopFault, ProgramRunner, State, Tick
+from chamber.runtime.loop import (
+    Controllers,
+    Guards,
+    Hooks,
+    Loop,
+    LoopFault,
+    Plant,
+    ProgramRunner,
+    RunSummary,
+    SetpointSources,
+    Start,
+    State,
+    Tick,
+)
 from chamber.runtime.safety import Safety
 from chamber.runtime.sdnotify import Notifier, WatchdogGate
 from chamber.runtime.state import (
@@ -78,19 +80,17 @@ from chamber.runtime.state import (
     decide_start,
 )
 from chamber.runtime.ticklog import TickLog
-from chamber.service import startup
-from chamber.service.console import TickPrinter, banner
-from chamber.telemetry import records
-from chamber.telemetry.bus import Bus, Item, Sink
-from chamber.telemetry.mcap.sink import McapSink
+from chamber.service import sinks, startup
+from chamber.service.console import TickPrinter, banner, status_line
+from chamber.service.demo import DEMO_LOG_DIR, DEMO_SPEED, DemoDashboard, start_dashboard
+from chamber.service.signals import Signals
+from chamber.service.sinks import config_body
+from chamber.service.startup import log_dir_error
+from chamber.telemetry.bus import Bus, Item
 from drivers.base import Driver
 from drivers.faults import DriverFault
 
-# An hour of chamber time in a minute of real time.
-DEMO_SPEED = 60.0
-DEMO_LOG_DIR = "logs"
-
-_ID = re.compile(r"^[A-Za-z0-9_\-]+$")
+# ---------------------------------------------------------------------- the checks
 
 
 @dataclass(frozen=True)
@@ -111,12 +111,6 @@ def _positive(flag: str, value: float | None) -> float | None:
     if not (math.isfinite(value) and value > 0):
         raise ConfigError(flag, "", f"must be a finite number > 0, got {value:g}")
     return float(value)
-
-
-def _log_dir_error(flag: str, source: str, problem: str) -> ConfigError:
-    if flag == "--log-dir":
-        return ConfigError(flag, "", problem)
-    return ConfigError(source, flag, problem)
 
 
 def options(
@@ -149,14 +143,15 @@ def options(
     log_dir = None
     if raw_dir is not None:
         if str(raw_dir) == "":  # Path("") is the working directory: never meant
-            raise _log_dir_error(flag, source, "an empty path")
+            raise log_dir_error(flag, source, "an empty path")
         log_dir = Path(raw_dir)
         if log_dir.exists() and not log_dir.is_dir():
-            raise _log_dir_error(flag, source, f"{str(log_dir)!r} is not a directory")
+            raise log_dir_error(flag, source, f"{str(log_dir)!r} is not a directory")
     return RunOptions(speed, duration, duration_from, chamber_id, log_dir, flag)
 
 
 def build_programs(cfg: LoopConfig, n: int, source: str) -> dict[str, Callable[[], ProgramRunner]]:
+    """The file's [programs], each a factory of a fresh runner for ``n`` outputs."""
     out: dict[str, Callable[[], ProgramRunner]] = {}
     for name, section in cfg.programs.items():
         try:
@@ -168,6 +163,7 @@ def build_programs(cfg: LoopConfig, n: int, source: str) -> dict[str, Callable[[
 
 
 def rate_limit(cfg: LoopConfig, r0: np.ndarray, source: str) -> program.RateLimiter | None:
+    """The ``[service] setpoint_rate`` limiter, starting at ``r0``; None when unlimited."""
     rate = cfg.service.setpoint_rate
     if rate is None:
         return None
@@ -181,169 +177,9 @@ def rate_limit(cfg: LoopConfig, r0: np.ndarray, source: str) -> program.RateLimi
     return program.RateLimiter(rates, r0, 0.0)
 
 
-def config_body(
-    cfg: LoopConfig, source: str, built: app.Built, parts: app.ServiceParts
-) -> dict[str, Any]:
-    """What the config topic and the MCAP header say about this loop."""
-    return {
-        "source": source,
-        "controller": cfg.controller.type,
-        "controllers": list(parts.controllers),
-        "design": built.design,
-        "u_min": [float(x) for x in built.u_min],
-        "u_max": [float(x) for x in built.u_max],
-        "driver": cfg.driver.type,
-        "programs": list(cfg.programs),
-    }
-
-
-def make_bus(
-    cfg: LoopConfig,
-    opts: RunOptions,
-    meta: records.Meta,
-    body: dict[str, Any],
-    loop_ref: list[Loop],
-    telemetry: bool,
-    health: Health | None = None,
-) -> Bus:
-    """The sinks the file asks for, behind one bounded queue (chamber.telemetry.bus),
-    their faults and the queue's reported to ``health`` as ``telemetry.<sink>``."""
-    sinks: list[Sink] = []
-    tel = cfg.telemetry
-
-    def command(verb: str, value: Any) -> tuple[bool, str]:
-        if not loop_ref:
-            return False, "the loop is not running yet"
-        return loop_ref[0].command(verb, value)
-
-    if telemetry and tel.zenoh:
-        from chamber.telemetry.zenoh.sink import ZenohSink
-
-        sinks.append(
-            ZenohSink(
-                meta,
-                listen=tel.listen,
-                connect=tel.connect,
-                mode=tel.mode,
-                auth=tel.auth,
-                command_handler=command,
-                config_payload=body,
-            )
-        )
-    if opts.log_dir is not None and tel.mcap:
-        rotate_s = None if tel.rotate_after is None else tel.rotate_after * cfg.seconds_per_unit
-        sinks.append(
-            McapSink(
-                opts.log_dir,
-                meta.chamber_id,
-                meta,
-                rotate_mb=tel.rotate_mb,
-                rotate_after_s=rotate_s,
-                config_payload=body,
-            )
-        )
-    report = None
-    if health is not None:
-        faults = health
-
-        def report(name: str, problem: str | None) -> None:
-            faults.set(f"telemetry.{name}", problem)
-
-    bus = Bus(sinks, maxsize=tel.queue, report=report)
-    return bus
-
-
-class DemoDashboard:
-    """`chamber demo`'s live dashboard: `chamber dashboard` in a child process.
-
-    "viewer" spawns the local Rerun viewer (a desktop), "web" serves one on 127.0.0.1 and
-    prints its address; either way the child follows the demo over zenoh, as any
-    dashboard would, and is stopped when the demo ends.
-    """
-
-    def __init__(self, kind: str, chamber_id: str, endpoint: str, err: TextIO) -> None:
-        self.kind = kind
-        self.err = err
-        argv = [sys.executable, "-m", "chamber.cli", "dashboard", "--chamber", chamber_id]
-        argv += ["--connect", endpoint]
-        if kind == "web":
-            argv.append("--serve")
-        self.proc = subprocess.Popen(
-            argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
-        )
-        self._reader = threading.Thread(target=self._relay, daemon=True)
-        self._reader.start()
-
-    def _relay(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            text = line.strip()
-            if text.startswith("http://"):
-                text = f"dashboard: open {text}"
-            self.err.write(f"chamber: {text}\n")
-            self.err.flush()
-
-    def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=5.0)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(timeout=5.0)
-        self._reader.join(timeout=1.0)
-
-
-def dashboard_kind(args: argparse.Namespace) -> str:
-    kind = getattr(args, "dashboard", None) or "auto"
-    if kind == "auto":
-        kind = "viewer" if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY") else "web"
-    return str(kind)
-
-
-def status_line(tick: Tick, unit: str, faults: Sequence[str] = ()) -> str:
-    """One line for `systemctl status`: the mode, the time, r, y, u, any alarms and any
-    runtime faults (chamber.runtime.health's sources)."""
-
-    def vec(v: np.ndarray) -> str:
-        return ", ".join(f"{x:.4g}" for x in np.asarray(v).reshape(-1))
-
-    alarms = f", alarms: {', '.join(tick.alarms)}" if tick.alarms else ""
-    failing = f", faults: {', '.join(faults)}" if faults else ""
-    return (
-        f"{tick.mode}: t = {tick.t:g} {unit}, r = {vec(tick.r)}, y = {vec(tick.y)}, "
-        f"u = {vec(tick.u_applied)}, {tick.overruns} skipped{alarms}{failing}"
-    )
-
-
 def make_clock(speed: float | None) -> Clock:
+    """The wall clock, scaled by ``speed`` when it is not real time."""
     return MonotonicClock() if speed is None or speed == 1.0 else ScaledClock(speed)
-
-
-class _Signals:
-    """SIGTERM/SIGINT set the stop flag; a second one interrupts the stopping itself."""
-
-    def __init__(self, stop: threading.Event) -> None:
-        self.stop = stop
-        self.name: str | None = None
-
-    def handle(self, signum: int, frame: FrameType | None) -> None:
-        if self.stop.is_set():
-            raise KeyboardInterrupt
-        self.name = signal.Signals(signum).name
-        self.stop.set()
-
-    @contextmanager
-    def installed(self) -> Iterator[None]:
-        if threading.current_thread() is not threading.main_thread():
-            yield
-            return
-        previous = {s: signal.signal(s, self.handle) for s in (signal.SIGTERM, signal.SIGINT)}
-        try:
-            yield
-        finally:
-            for s, handler in previous.items():
-                signal.signal(s, handler)
 
 
 @dataclass
@@ -395,29 +231,27 @@ def compose(
     device = hardware.make_driver(cfg, built, parts, scenario, source)
     driver = device if wrap_driver is None else wrap_driver(device)
     loop = Loop(
-        driver=driver,
-        controller=built.controller,
+        plant=Plant(
+            driver=driver,
+            ts=cfg.sample_time,
+            u_min=built.u_min,
+            u_max=built.u_max,
+            u_safe=parts.u_safe,
+            seconds_per_unit=cfg.seconds_per_unit,
+            truth=getattr(device, "true_output", None),
+        ),
+        controllers=Controllers(built.controller, parts.controllers),
         clock=clock,
-        ts=cfg.sample_time,
-        seconds_per_unit=cfg.seconds_per_unit,
-        u_min=built.u_min,
-        u_max=built.u_max,
-        u_safe=parts.u_safe,
-        setpoint=setpoint,
-        stop=stop,
-        on_tick=on_tick,
-        truth=getattr(device, "true_output", None),
-        controllers=parts.controllers,
-        safety=Safety(parts.safety, p),
-        max_overruns=cfg.service.max_overruns,
-        start_mode=State(decision.mode) if decision.mode != "safe" else State.MONITOR,
-        start_alarm=start_alarm,
-        restored=decision.restored,
-        rate_limit=limiter,
-        programs=programs,
-        max_bad_readings=cfg.safety.max_bad_readings,
-        hold_first=scenario is None,
-        on_event=on_event,
+        setpoints=SetpointSources(setpoint, limiter, programs, hold_first=scenario is None),
+        guards=Guards(
+            Safety(parts.safety, p), cfg.service.max_overruns, cfg.safety.max_bad_readings
+        ),
+        start=Start(
+            State(decision.mode) if decision.mode != "safe" else State.MONITOR,
+            start_alarm,
+            decision.restored,
+        ),
+        hooks=Hooks(on_tick=on_tick, on_event=on_event, stop=stop),
     )
     return Composed(built, parts, scenario, driver, loop)
 
@@ -484,6 +318,9 @@ def check_config(
     return lines
 
 
+# ---------------------------------------------------------------------- the run
+
+
 # What each runtime fault costs, said with its warning lines (chamber.runtime.health).
 FAULT_EFFECTS = {
     "telemetry.zenoh": "no telemetry, status or operator commands over zenoh until it clears",
@@ -512,44 +349,12 @@ def run(
     ``clock``, ``out``, ``err`` and ``stop`` are for tests (a VirtualClock runs the
     whole thing at once); by default: the wall clock at --speed, stdout, stderr.
     ``fault_clock`` times the repeats of runtime-fault warnings (monotonic wall time by
-    default; a test passes its own).
+    default; a test passes its own). ``telemetry`` False leaves zenoh out. A reader of
+    stdout that goes away (BrokenPipeError) ends the run with the outputs safe and is
+    the caller's to report (the command line exits 0).
     """
-    out = sys.stdout if out is None else out
-    err = sys.stderr if err is None else err
     stop = threading.Event() if stop is None else stop
-    loop_ref: list[Loop] = []
-    bus_ref: list[Bus] = []
-
-    def on_event(kind: str, data: Mapping[str, Any]) -> None:
-        if bus_ref:
-            bus_ref[0].submit(Item("event", data={"kind": kind, "data": dict(data)}))
-
-    ready = False
-    log_failing = False
-
-    def on_tick(tick: Tick) -> None:
-        nonlocal ready, log_failing
-        if log is not None:
-            # A full disk under the CSV log is a fault to report, never a stopped loop.
-            try:
-                log(tick)
-            except OSError as exc:
-                log_failing = True
-                health.set("service.log_dir", f"{log.path}: {exc.strerror or exc}")
-            else:
-                if log_failing:
-                    log_failing = False
-                    health.set("service.log_dir", None)
-        printer(tick)
-        # Stamped here, once: every sink puts the same wall time on the tick.
-        bus_ref[0].submit(Item("tick", tick, data={"wall_time": time.time()}))
-        if writer is not None:
-            writer.submit(persisted(False))
-        if not ready:
-            ready = notifier.ready() or not notifier.enabled
-        notifier.status(status_line(tick, cfg.time_unit, health.sources()))
-        gate.tick_completed(time.monotonic())
-
+    callbacks = _Callbacks()
     checked = check(
         cfg,
         source,
@@ -557,186 +362,290 @@ def run(
         demo,
         clock=clock,
         stop=stop,
-        on_tick=on_tick,
-        on_event=on_event,
+        on_tick=callbacks.tick,
+        on_event=callbacks.event,
         telemetry=telemetry,
     )
-    opts, store, comp = checked.opts, checked.store, checked.comp
-    if store is not None and store.warning:
-        err.write(f"chamber: {store.warning}\n")
-    built, parts, loop = comp.built, comp.parts, comp.loop
-    loop_ref.append(loop)
-    who = f"chamber: {opts.chamber_id}"
-
-    say_lock = threading.Lock()
-
-    def say(line: str) -> None:
-        with say_lock:
-            err.write(f"{who}: {line}\n")
-            err.flush()
-
-    def faults_changed(active: list[dict[str, Any]]) -> None:
-        if bus_ref:
-            bus_ref[0].submit(Item("status", data={"faults": active}))
-            bus_ref[0].submit(Item("event", data={"kind": "faults", "data": {"active": active}}))
-
-    health = Health(
-        say,
-        effects=FAULT_EFFECTS,
-        clock=time.monotonic if fault_clock is None else fault_clock,
-        on_change=faults_changed,
+    service = _Service(
+        cfg,
+        source,
+        checked,
+        args=args,
+        demo=demo,
+        telemetry=telemetry,
+        out=sys.stdout if out is None else out,
+        err=sys.stderr if err is None else err,
+        fault_clock=time.monotonic if fault_clock is None else fault_clock,
     )
-    p, m = built.model.n_outputs, built.model.n_inputs
-    printer = TickPrinter(
-        out,
-        n_outputs=p,
-        n_inputs=m,
-        ts=cfg.sample_time,
-        time_unit=cfg.time_unit,
-        u_min=built.u_min,
-        u_max=built.u_max,
-    )
-    log: TickLog | None = None
-    writer: StateWriter | None = None
-    bus: Bus | None = None
-    dash: DemoDashboard | None = None
-    signals = _Signals(stop)
-    summary = None
-    ran = False
-    notifier = Notifier()
-    gate = WatchdogGate(notifier)
+    callbacks.service = service
+    return service.run(Signals(stop))
 
-    def persisted(clean: bool) -> dict[str, object]:
-        return dict(loop.persistent_state(), wall_time=time.time(), clean_exit=clean)
 
-    # The device first: no file, session or thread exists yet, so a failed open leaves nothing
-    # behind; from here on the `finally` below makes the outputs safe and closes it.
-    try:
-        loop.open()
-    except DriverFault as exc:
-        loop.close()
-        return startup.open_failed(cfg, source, exc, err)
-    except BaseException:
-        loop.close()
-        raise
+class _Callbacks:
+    """The loop's callbacks. The loop is composed (and checked) before the service that
+    handles them exists; an event before then is dropped, and nothing ticks before."""
 
-    try:
+    def __init__(self) -> None:
+        self.service: _Service | None = None
+
+    def tick(self, tick: Tick) -> None:
+        if self.service is not None:
+            self.service.on_tick(tick)
+
+    def event(self, kind: str, data: Mapping[str, Any]) -> None:
+        if self.service is not None:
+            self.service.on_event(kind, data)
+
+
+class _Service:
+    """One run after its checks: what every tick is handed to (the console, the CSV log,
+    the telemetry, the state writer, systemd), and everything that starts with the run
+    and stops with it."""
+
+    def __init__(
+        self,
+        cfg: LoopConfig,
+        source: str,
+        checked: Checked,
+        *,
+        args: argparse.Namespace,
+        demo: bool,
+        telemetry: bool,
+        out: TextIO,
+        err: TextIO,
+        fault_clock: Callable[[], float],
+    ) -> None:
+        self.cfg, self.source, self.args = cfg, source, args
+        self.demo, self.telemetry = demo, telemetry
+        self.out, self.err = out, err
+        self.opts, self.store, self.comp = checked.opts, checked.store, checked.comp
+        self.loop = checked.comp.loop
+        if self.store is not None and self.store.warning:
+            err.write(f"chamber: {self.store.warning}\n")
+        self.who = f"chamber: {self.opts.chamber_id}"
+        self._say_lock = threading.Lock()
+        self.health = Health(
+            self.say, effects=FAULT_EFFECTS, clock=fault_clock, on_change=self._faults_changed
+        )
+        built = checked.comp.built
+        self.printer = TickPrinter(
+            out,
+            n_outputs=built.model.n_outputs,
+            n_inputs=built.model.n_inputs,
+            ts=cfg.sample_time,
+            time_unit=cfg.time_unit,
+            u_min=built.u_min,
+            u_max=built.u_max,
+        )
+        self.notifier = Notifier()
+        self.gate = WatchdogGate(self.notifier)
+        self.log: TickLog | None = None
+        self.writer: StateWriter | None = None
+        self.bus: Bus | None = None
+        self.dash: DemoDashboard | None = None
+        self._ready = False
+        self._log_failing = False
+
+    # -- the sequence
+
+    def run(self, signals: Signals) -> int:
+        """Open the device, start the rest, run the loop, shut down; the exit status."""
+        failed = self.open_device()
+        if failed is not None:
+            return failed
+        summary: RunSummary | None = None
+        ran = False
+        try:
+            self.start_outputs()
+            # Handlers go in before the first line is printed: from then on a signal stops
+            # the run the clean way, whatever it is doing.
+            with signals.installed():
+                self.announce()
+                ran = True
+                summary = self.loop.run(self.opts.duration)
+        except LoopFault as exc:
+            self.err.write(f"{self.who}: stopped: {exc}; outputs safe\n")
+            return 1
+        finally:
+            self.shut_down(ran, clean=summary is not None)
+        return self.report(summary, signals.name)
+
+    def open_device(self) -> int | None:
+        """The driver opened, before anything else exists, so that a failed open leaves
+        nothing behind; its exit status when it failed (or a ConfigError), else None."""
+        try:
+            self.loop.open()
+        except DriverFault as exc:
+            self.loop.close()
+            return startup.open_failed(self.cfg, self.source, exc, self.err)
+        except BaseException:
+            self.loop.close()
+            raise
+        return None
+
+    def start_outputs(self) -> None:
+        """The CSV log, the state writer, the telemetry and the demo's dashboard."""
+        cfg, opts = self.cfg, self.opts
+        built, parts = self.comp.built, self.comp.parts
         if opts.log_dir is not None:
-            try:
-                opts.log_dir.mkdir(parents=True, exist_ok=True)
-                log = TickLog.create(opts.log_dir, opts.chamber_id, p, m)
-            except OSError as exc:
-                problem = f"cannot write a log in {str(opts.log_dir)!r}: {exc.strerror or exc}"
-                raise _log_dir_error(opts.log_dir_from, source, problem) from None
-        if store is not None:
-            writer = StateWriter(
-                store, report=lambda problem: health.set("service.state_file", problem)
+            self.log = self._open_log(opts.log_dir)
+        if self.store is not None:
+            health = self.health
+            self.writer = StateWriter(
+                self.store, report=lambda problem: health.set("service.state_file", problem)
             )
-
         # systemd (Type=notify): READY=1 after the first completed tick, one STATUS= line
         # a tick, and the watchdog petted by completed ticks only, on the wall clock.
         tick_wall_s = cfg.sample_time * cfg.seconds_per_unit / (opts.speed or 1.0)
-        if not gate.covers_period(tick_wall_s):
-            err.write(
-                f"{who}: warning: a tick every {tick_wall_s:g} s is more than half the "
-                f"systemd watchdog ({gate.interval_s:g} s); raise WatchdogSec\n"
+        if not self.gate.covers_period(tick_wall_s):
+            self.err.write(
+                f"{self.who}: warning: a tick every {tick_wall_s:g} s is more than half the "
+                f"systemd watchdog ({self.gate.interval_s:g} s); raise WatchdogSec\n"
             )
-
-        meta = records.Meta(
-            opts.chamber_id,
-            cfg.time_unit,
-            cfg.sample_time,
-            tuple(parts.channel_names),
-            tuple(parts.actuator_names),
-            tuple(c.unit for c in cfg.channels) or ("",) * p,
+        meta = sinks.chamber_meta(cfg, opts.chamber_id, parts, built.model.n_outputs)
+        body = config_body(cfg, self.source, built, parts)
+        self.bus = sinks.make_bus(
+            cfg, opts, meta, body, self.loop.command, self.telemetry, self.health
         )
-        body = config_body(cfg, source, built, parts)
-        bus = make_bus(cfg, opts, meta, body, loop_ref, telemetry, health)
-        bus_ref.append(bus)
-        bus.start()
-        if demo and telemetry and cfg.telemetry.zenoh and dashboard_kind(args) != "off":
-            dash = DemoDashboard(
-                dashboard_kind(args), opts.chamber_id, cfg.telemetry.listen[0], err
-            )
-        # Handlers go in before the first line is printed: from then on a signal stops
-        # the run the clean way, whatever it is doing.
-        with signals.installed():
-            if demo:
-                for line in banner(
-                    cfg,
-                    source,
-                    chamber_id=opts.chamber_id,
-                    speed=DEMO_SPEED if opts.speed is None else opts.speed,
-                    duration=opts.duration,
-                    duration_from=opts.duration_from,
-                    log_path=None if log is None else str(log.path.parent),
-                    design=built.design,
-                ):
-                    out.write(line + "\n")
-            elif log is not None:
-                err.write(f"{who}: logging to {log.path}\n")
-            printer.write_header()
-            ran = True
-            summary = loop.run(opts.duration)
-    except LoopFault as exc:
-        err.write(f"{who}: stopped: {exc}; outputs safe\n")
-        return 1
-    except BrokenPipeError:
-        # The reader went away (`chamber demo | head`): the loop has made the outputs
-        # safe; silence the interpreter's last flush of the dead pipe.
-        if out is sys.stdout:
-            devnull = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(devnull, sys.stdout.fileno())
-        return 0
-    finally:
+        self.bus.start()
+        if self.demo and self.telemetry:
+            self.dash = start_dashboard(cfg, self.args, opts.chamber_id, self.err)
+
+    def _open_log(self, log_dir: Path) -> TickLog:
+        model = self.comp.built.model
+        try:
+            log_dir.mkdir(parents=True, exist_ok=True)
+            return TickLog.create(log_dir, self.opts.chamber_id, model.n_outputs, model.n_inputs)
+        except OSError as exc:
+            problem = f"cannot write a log in {str(log_dir)!r}: {exc.strerror or exc}"
+            raise log_dir_error(self.opts.log_dir_from, self.source, problem) from None
+
+    def announce(self) -> None:
+        """The demo's banner, or where the log goes; then the console's header."""
+        opts = self.opts
+        if self.demo:
+            for line in banner(
+                self.cfg,
+                self.source,
+                chamber_id=opts.chamber_id,
+                speed=DEMO_SPEED if opts.speed is None else opts.speed,
+                duration=opts.duration,
+                duration_from=opts.duration_from,
+                log_path=None if self.log is None else str(self.log.path.parent),
+                design=self.comp.built.design,
+            ):
+                self.out.write(line + "\n")
+        elif self.log is not None:
+            self.err.write(f"{self.who}: logging to {self.log.path}\n")
+        self.printer.write_header()
+
+    def shut_down(self, ran: bool, clean: bool) -> None:
+        """Everything the run started, stopped; ``clean``: the loop ran to its end."""
         if not ran:
-            loop.close()  # opened above, never run: outputs safe, the driver closed
-        notifier.stopping()
-        notifier.close()
-        if bus is not None:
-            bus.close()
-        if dash is not None:
-            dash.close()
-        if log is not None:
-            log.close()
-        if writer is not None:
+            self.loop.close()  # opened, never run: outputs safe, the driver closed
+        self.notifier.stopping()
+        self.notifier.close()
+        if self.bus is not None:
+            self.bus.close()
+        if self.dash is not None:
+            self.dash.close()
+        if self.log is not None:
+            self.log.close()
+        if self.writer is not None:
             # A clean stop: the next start follows the start mode, not the power-fail
             # policy. A start that failed is no clean stop: the saved state stays as it was.
-            writer.close(persisted(True) if summary is not None else None)
+            self.writer.close(self._persisted(True) if clean else None)
 
-    assert summary is not None and bus is not None
-    unit = cfg.time_unit
-    at = "" if summary.last is None else f" at t = {summary.last.t:g} {unit}"
-    how = f"stopped by {signals.name}" if summary.reason == "stopped" else "done"
-    if summary.reason == "stopped" and signals.name is None:
-        how = "stopped"
-    alarms = ""
-    if summary.alarms:
-        first = summary.alarms[0]
-        alarms = f"; SAFE since t = {first.t:g} {unit}: " + "; ".join(
-            f"{a.code}: {a.message}" for a in summary.alarms
+    def report(self, summary: RunSummary | None, signal_name: str | None) -> int:
+        """The MCAP files and the summary line on stderr; the exit status."""
+        assert summary is not None and self.bus is not None
+        unit = self.cfg.time_unit
+        at = "" if summary.last is None else f" at t = {summary.last.t:g} {unit}"
+        how = "done"
+        if summary.reason == "stopped":
+            how = "stopped" if signal_name is None else f"stopped by {signal_name}"
+        alarms = ""
+        if summary.alarms:
+            first = summary.alarms[0]
+            alarms = f"; SAFE since t = {first.t:g} {unit}: " + "; ".join(
+                f"{a.code}: {a.message}" for a in summary.alarms
+            )
+        files = sinks.mcap_files(self.bus)
+        if files:
+            self.err.write(f"{self.who}: MCAP log: {', '.join(str(f) for f in files)}\n")
+        dropped = f", {self.bus.dropped} telemetry items dropped" if self.bus.dropped else ""
+        failing = self.health.sources()
+        still = f"; still failing: {', '.join(failing)}" if failing else ""
+        self.err.write(
+            f"{self.who}: {how}{at} ({summary.ticks} ticks, {summary.overruns} skipped{dropped})"
+            f"{alarms}{still}; outputs safe\n"
         )
-    mcap = next((x for x in bus.sinks if isinstance(x, McapSink)), None)
-    if mcap is not None and mcap.files:
-        err.write(f"{who}: MCAP log: {', '.join(str(f) for f in mcap.files)}\n")
-    dropped = f", {bus.dropped} telemetry items dropped" if bus.dropped else ""
-    failing = health.sources()
-    still = f"; still failing: {', '.join(failing)}" if failing else ""
-    err.write(
-        f"{who}: {how}{at} ({summary.ticks} ticks, {summary.overruns} skipped{dropped})"
-        f"{alarms}{still}; outputs safe\n"
-    )
-    err.flush()
-    return 1 if summary.alarms else 0
+        self.err.flush()
+        return 1 if summary.alarms else 0
+
+    # -- the hand-offs
+
+    def on_tick(self, tick: Tick) -> None:
+        """One tick to the CSV log, the console, the telemetry, the state writer and
+        systemd, on the loop's thread; none of it may stop the loop."""
+        if self.log is not None:
+            self._log_tick(self.log, tick)
+        self.printer(tick)
+        assert self.bus is not None
+        # Stamped here, once: every sink puts the same wall time on the tick.
+        self.bus.submit(Item("tick", tick, data={"wall_time": time.time()}))
+        if self.writer is not None:
+            self.writer.submit(self._persisted(False))
+        if not self._ready:
+            self._ready = self.notifier.ready() or not self.notifier.enabled
+        self.notifier.status(status_line(tick, self.cfg.time_unit, self.health.sources()))
+        self.gate.tick_completed(time.monotonic())
+
+    def _log_tick(self, log: TickLog, tick: Tick) -> None:
+        # A full disk under the CSV log is a fault to report, never a stopped loop.
+        try:
+            log(tick)
+        except OSError as exc:
+            self._log_failing = True
+            self.health.set("service.log_dir", f"{log.path}: {exc.strerror or exc}")
+        else:
+            if self._log_failing:
+                self._log_failing = False
+                self.health.set("service.log_dir", None)
+
+    def on_event(self, kind: str, data: Mapping[str, Any]) -> None:
+        if self.bus is not None:
+            self.bus.submit(Item("event", data={"kind": kind, "data": dict(data)}))
+
+    def _faults_changed(self, active: list[dict[str, Any]]) -> None:
+        if self.bus is not None:
+            self.bus.submit(Item("status", data={"faults": active}))
+            self.bus.submit(Item("event", data={"kind": "faults", "data": {"active": active}}))
+
+    def say(self, line: str) -> None:
+        """One line of the fault registry's on stderr, whole even from several threads."""
+        with self._say_lock:
+            self.err.write(f"{self.who}: {line}\n")
+            self.err.flush()
+
+    def _persisted(self, clean: bool) -> dict[str, object]:
+        return dict(self.loop.persistent_state(), wall_time=time.time(), clean_exit=clean)
 
 
 __all__ = [
+    "DEMO_LOG_DIR",
     "DEMO_SPEED",
+    "FAULT_EFFECTS",
     "Checked",
+    "Composed",
     "RunOptions",
+    "build_programs",
     "check",
     "check_config",
+    "compose",
+    "config_body",
     "make_clock",
     "options",
+    "rate_limit",
     "run",
 ]

@@ -56,7 +56,7 @@ def build_target(cfg: LoopConfig, source: str) -> Target:
     built = app.build(cfg, source)
     parts = app.build_service(cfg, built, source)
     driver = hardware.make_driver(cfg, built, parts, None, source)
-    at = cfg.driver.device or cfg.driver.port
+    at = cfg.driver.address
     head = f"{cfg.driver.type} driver" + (f" {at}" if at else "")
     return Target(driver, f"{head} ({_values(parts.actuator_names, parts.u_safe)})")
 

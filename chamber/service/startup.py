@@ -83,8 +83,9 @@ def _check_state_file(raw: str, source: str) -> None:
         raise ConfigError(source, key, f"directory {str(parent)!r} cannot take a file: {why}")
 
 
-def _log_dir_error(flag: str, source: str, problem: str) -> ConfigError:
-    # As chamber.service.run names the log directory: by its flag, or by its key in the file.
+def log_dir_error(flag: str, source: str, problem: str) -> ConfigError:
+    """A problem of the log directory, named as it was given: by its flag (``--log-dir``)
+    or by its key in the file (``service.log_dir``)."""
     if flag == "--log-dir":
         return ConfigError(flag, "", problem)
     return ConfigError(source, flag, problem)
@@ -98,14 +99,14 @@ def _check_log_dir(opts: RunOptions, source: str) -> None:
     while not existing.exists() and existing != existing.parent:
         existing = existing.parent
     if not existing.is_dir():
-        raise _log_dir_error(
+        raise log_dir_error(
             opts.log_dir_from,
             source,
             f"cannot write a log in {str(log_dir)!r}: {str(existing)!r} is not a directory",
         )
     why = _takes_a_file(existing)
     if why is not None:
-        raise _log_dir_error(
+        raise log_dir_error(
             opts.log_dir_from, source, f"cannot write a log in {str(log_dir)!r}: {why}"
         )
 
@@ -176,4 +177,4 @@ def probe(cfg: LoopConfig, driver: Driver, source: str) -> str:
         raise ConfigError(source, key, _one_line(f"{type(exc).__name__}: {exc}")) from None
 
 
-__all__ = ["check_outputs", "driver_key", "open_failed", "probe"]
+__all__ = ["check_outputs", "driver_key", "log_dir_error", "open_failed", "probe"]

@@ -9,39 +9,17 @@ from __future__ import annotations
 
 import os
 import subprocess
-import sys
 from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from support import CHAMBER, examples
 
 from chamber.cli import main as cli
 from chamber.config import ConfigError, load, parse
 
-CHAMBER = str(Path(sys.executable).with_name("chamber"))
-
-# Example 3 of the thesis (3.35)-(3.38), short scenario.
-GOOD = """\
-time_unit = "s"
-sample_time = 0.2
-
-[model]
-num = [1.0]
-den = [1.0, 1.0, 0.0]
-delay = 4.0
-
-[controller]
-type = "sdtc"
-closed_loop_poles = [0.9, 0.5, 0.3]
-filter_poles = [0.87, 0.965]
-u_min = -5.0
-u_max = 5.0
-
-[scenario]
-duration = 10.0
-setpoint = [[0.0, 1.0]]
-input_disturbance = [[5.0, -0.1]]
-"""
+# Example 3 of the thesis (3.35)-(3.38), a short scenario without noise.
+GOOD = examples.example3(u_limits=(-5.0, 5.0), duration=10.0, disturbance=(5.0, -0.1), noise=False)
 
 MIMO_MODEL = """\
 [model]

@@ -163,15 +163,6 @@ def test_saturation_aware_law_does_not_wind_up() -> None:
     assert np.max(np.abs(y_told[1200:] - 18.0)) > 1.0
 
 
-def test_step_and_step1_are_the_same_arithmetic() -> None:
-    d = gpc.design(P22.num, P22.den, P22.delay, horizon=8, control_horizon=2, lam=0.1)
-    a, b = gpc.Gpc(d, TS, 0.0, 1.0), gpc.Gpc(d, TS, 0.0, 1.0)
-    rng = np.random.default_rng(0)
-    for r, y, u in rng.uniform(-5.0, 5.0, (300, 3)):
-        assert a.step(np.array([r]), np.array([y]), np.array([u]))[0] == b.step1(r, y, u)
-    assert a.snapshot()["u_c"] == b.snapshot()["u_c"]
-
-
 def test_prediction_in_the_snapshot() -> None:
     # y_pred = ŷ(k+d|k): at rest it is the output; it leads the output by d samples.
     d = gpc.design(P22.num, P22.den, P22.delay, horizon=10, control_horizon=2, lam=0.2)

@@ -490,12 +490,23 @@ def test_h_r_and_v_are_the_matrix_formulas(
 # ---------------------------------------------------------------- the thesis's examples
 
 
+def closed_loop_poles(d: gpc_dtc.GpcDtcDesign) -> Array:
+    """Eigenvalues of A - B K_F: the nominal closed loop's poles.
+
+    Taken from the matrix, not from the roots of H_r's denominator: that polynomial has
+    clustered roots near 1, whose positions its coefficients fix poorly. The delay
+    states' poles are at z = 0 and come out scattered on a small circle (radius about
+    eps^(1/d)); the dominant poles, and so the spectral radius, are accurate.
+    """
+    return np.asarray(np.linalg.eigvals(d.model.a - d.model.b @ d.kf))
+
+
 def test_example_1_unstable_plant() -> None:
     # (5.32)-(5.33) with p = 250, λ = 0, β = 0.985: nominally stable; a unit set-point at
     # 0 and an input step of -0.1 at 50 s are followed without steady-state error, and so
     # with the plant's gain 10 % lower and its delay 5 % longer (5.4, Fig. 42).
     d = design(EX1, **EX1_TUNING)
-    assert np.max(np.abs(analysis.closed_loop_poles(d))) < 1.0
+    assert np.max(np.abs(closed_loop_poles(d))) < 1.0
     # "The overall controller order of the GPC-DTC is equal to d + 2": the observer's
     # d + 1 states and the last applied input.
     assert d.model.nx + 1 == EX1.element().delay + 2
@@ -524,7 +535,7 @@ def test_example_2_shell_column() -> None:
     # set-point steps on each output (the thesis's both at 0 here staggered) and steps on
     # each input, the first the thesis's +0.1 on u1.
     d = design(SHELL, **SHELL_TUNING)
-    assert np.max(np.abs(analysis.closed_loop_poles(d))) < 1.0
+    assert np.max(np.abs(closed_loop_poles(d))) < 1.0
     k_end = 3000
     r = steps(k_end, [(0, 0, 1.0), (500, 1, 1.0)], 2)
     q = steps(k_end, [(1000, 0, 0.1), (1600, 1, -0.1), (2200, 2, 0.1)], 3)
@@ -539,7 +550,7 @@ def test_example_3_integrating_evaporator() -> None:
     # (5.36)-(5.37) as read in the module docstring, p = (0, 15), λ = 40, β = 0.
     d = design(EVAPORATOR, **EVAPORATOR_TUNING)
     assert d.n_i == (25, 40)
-    assert np.max(np.abs(analysis.closed_loop_poles(d))) < 1.0
+    assert np.max(np.abs(closed_loop_poles(d))) < 1.0
     k_end = 2000
     r = steps(k_end, [(0, 0, 1.0), (300, 1, 1.0)], 2)
     q = steps(k_end, [(600, 0, 0.05), (1100, 1, 0.05)], 2)
@@ -555,7 +566,7 @@ def test_the_thermal_chamber() -> None:
     # pole 0.9946 (36.7 min) sets the temperature's load-rejection time: hence 300 min
     # between events.
     d = design(CHAMBER, **CHAMBER_TUNING)
-    assert np.max(np.abs(analysis.closed_loop_poles(d))) < 1.0
+    assert np.max(np.abs(closed_loop_poles(d))) < 1.0
     k_end = 7500
     r = steps(k_end, [(10, 0, 5.0), (1500, 1, 3.0)], 2)
     q = steps(k_end, [(3000, 0, -0.05), (4500, 1, -0.05)], 2)
@@ -616,13 +627,8 @@ def test_saturation_aware_law_overshoots_less_than_a_naive_one() -> None:
 # ------------------------------------------------------------------- the controller
 
 
-def test_step_and_step1_are_the_same_arithmetic() -> None:
-    d = design(P22, horizon=[10], lam=0.2, beta=[0.8], control_horizon=2)
-    a, b = gpc_dtc.GpcDtc(d, TS, 0.0, 1.0), gpc_dtc.GpcDtc(d, TS, 0.0, 1.0)
-    rng = np.random.default_rng(2)
-    for r, y, u in rng.uniform(-5.0, 5.0, (300, 3)):
-        assert a.step(np.array([r]), np.array([y]), np.array([u]))[0] == b.step1(r, y, u)
-        assert a.snapshot() == b.snapshot()
+def test_step1_is_for_one_input_and_one_output() -> None:
+    # step1 equals step (the contract suite); a MIMO design refuses it.
     with pytest.raises(ValueError, match="one-input"):
         gpc_dtc.GpcDtc(design(CHAMBER, **CHAMBER_TUNING), TS).step1(0.0, 0.0, 0.0)
 
@@ -661,7 +667,8 @@ def test_design_as_dict() -> None:
     for key, shape in (("h_r", (2, 2)), ("v", (2, 2))):
         assert len(out[key]["num"]) == shape[0] and len(out[key]["num"][0]) == shape[1]
         assert all(row[0] == 1.0 for rows in out[key]["den"] for row in rows)
-    kr, kf, ke = analysis.gains(design(SHELL, **SHELL_TUNING))
+    shell = design(SHELL, **SHELL_TUNING)
+    kr, kf, ke = shell.kr, shell.kf, shell.ke
     assert kr.shape == (3, 2) and ke.shape == (3, 2) and kf.shape[0] == 3
 
 

@@ -18,7 +18,7 @@ import pytest
 from controllers import gpc_mr
 from controllers.base import Controller
 from controllers.predictive import ConstrainedPredictive
-from controllers.qp import Limits, QpStatus
+from controllers.qp import Limits, QpSettings, QpStatus
 from sim_plant import lti
 from sim_plant.plant import DelayedLinearPlant
 
@@ -87,6 +87,21 @@ def run(
     return ys, us
 
 
+def observe(d: gpc_mr.PredictiveDesign, s_prev: Array, y: float, u_prev: Array) -> Array:
+    """The observer of (6.14) written out: x_k = s_(k-1) + B̃ u_(k-1), e_k = y_k - H x_k,
+    s_k = Ã x_k + D e_k (the state at k+1 less the effect of u_k)."""
+    x = s_prev + d.model.bm @ u_prev
+    return np.asarray(d.model.am @ x + d.model.dv * (y - x[0]))
+
+
+class NaiveGpcMr(gpc_mr.GpcMr):
+    """(6.25) driven by its own unclipped request instead of the applied input: what the
+    saturation-aware form prevents (the model and Δu see inputs never delivered)."""
+
+    def step(self, r: Array, y: Array, u_applied: Array) -> Array:
+        return super().step(r, y, self.requested())
+
+
 # ------------------------------------------------------------------- prediction model
 
 
@@ -136,18 +151,14 @@ def test_predictions_6_16_to_6_18_are_the_plant_future(
     """Y = G U + f with f = F s_k: the plant's own future outputs under U (held after Nu)."""
     rng = np.random.default_rng(3)
     m, nu = d.m, d.control_horizon
-    ctrl = gpc_mr.GpcMr(d, model.ts)
     plant = DelayedLinearPlant(model, [0.0])
-    ctrl.reset(np.zeros(1), np.zeros(m))
+    s = np.zeros(d.n)  # at rest at 0
     u_prev = np.zeros(m)
     for _ in range(60):  # a random past, the observer driven by what the plant got
-        y = plant.output()
-        ctrl.step(np.zeros(1), y, u_prev)
+        s = observe(d, s, plant.output()[0], u_prev)
         u_prev = rng.uniform(-1.0, 1.0, m)
         plant.advance(u_prev)
-    y = plant.output()
-    ctrl.step(np.zeros(1), y, u_prev)  # s_k from y_k and u_(k-1)
-    s = ctrl.state()
+    s = observe(d, s, plant.output()[0], u_prev)  # s_k from y_k and u_(k-1)
     plan = rng.uniform(-1.0, 1.0, m * nu)
     predicted = d.g @ plan + d.f @ s
     future = []
@@ -188,12 +199,15 @@ def _least_squares_plan(d: gpc_mr.PredictiveDesign, f: Array, r: float, u_prev: 
 def test_the_law_6_25_minimises_the_cost_6_19(d: gpc_mr.PredictiveDesign) -> None:
     rng = np.random.default_rng(5)
     ctrl = gpc_mr.GpcMr(d, 1.0)
-    ctrl.reset(np.array([1.0]), np.array([0.3, 0.0]))
+    u0 = np.array([0.3, 0.0])
+    ctrl.reset(np.array([1.0]), u0)
+    s = d.model.steady_state(1.0, u0) - d.model.bm @ u0  # s_(k-1) at rest
     for _ in range(30):
         r, y, ua = rng.normal(size=1), rng.normal(size=1), rng.normal(size=2)
-        s_before = ctrl.state()
+        s_before = s
         u = ctrl.step(r, y, ua)
-        plan = _least_squares_plan(d, d.f @ ctrl.state(), float(r[0]), ua)
+        s = observe(d, s, float(y[0]), ua)
+        plan = _least_squares_plan(d, d.f @ s, float(r[0]), ua)
         np.testing.assert_allclose(u, plan[:2], rtol=1e-7, atol=1e-7)
         # (6.25) in the thesis's terms, x_k = s_(k-1) + B̃ u_(k-1), e_k = y_k - H x_k.
         x = s_before + d.model.bm @ ua
@@ -304,7 +318,7 @@ def test_6_27_after_a_long_saturation_the_aware_law_overshoots_less_than_the_nai
     hold = 300
     r = np.where(np.arange(hold + 600) < hold, 30.0, 10.0)
     out = {}
-    for cls in (gpc_mr.GpcMr, gpc_mr.NaiveGpcMr):
+    for cls in (gpc_mr.GpcMr, NaiveGpcMr):
         y, u = run(cls(MR_627, TS, 0.0, 1.0), CHAMBER_627, r, None, 0.0, 1.0)
         if cls is gpc_mr.GpcMr:
             assert np.all(u[5:hold, 0] == 1.0)  # saturated
@@ -428,7 +442,7 @@ def test_warm_start_takes_fewer_iterations_for_the_same_moves() -> None:
             gpc_mr.qp_form(MR_627),
             TS,
             Limits.of(2, u_min=0.0, u_max=1.0, du_max=0.05, y_max=5.03),
-            warm_start=warm,
+            QpSettings(warm_start=warm),
         )
         plant = DelayedLinearPlant(CHAMBER_627, [0.0])
         ctrl.reset(np.zeros(1), np.zeros(2))

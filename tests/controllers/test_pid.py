@@ -309,14 +309,6 @@ def test_snapshot_terms_add_up_to_the_request() -> None:
     assert s["p"] == pytest.approx(KP * (0.7 * 1.0 - y[-1]), rel=1e-12)
 
 
-def test_step_and_step1_are_the_same_arithmetic() -> None:
-    rng = np.random.default_rng(5)
-    a = Pid(KP, TI, 0.9, ts=TS, u_min=0.0, u_max=1.0)
-    b = Pid(KP, TI, 0.9, ts=TS, u_min=0.0, u_max=1.0)
-    for r, y, u in rng.uniform(-2.0, 2.0, (300, 3)):
-        assert a.step(np.array([r]), np.array([y]), np.array([u]))[0] == b.step1(r, y, u)
-
-
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from controllers.qp import Limits, MpcQp, QpStatus
+from controllers.qp import Limits, MpcQp, QpSettings, QpStatus
 
 Array = np.ndarray
 
@@ -87,22 +87,26 @@ def test_limits_validate() -> None:
     with pytest.raises(ValueError, match="needs 1 or 2"):
         Limits.of(2, u_max=[1.0, 1.0, 1.0])
     lim = Limits.of(2, u_max=1.0)
-    assert lim.has_amplitude and not lim.has_rate and not lim.has_output
+    assert lim.has_amplitude and not lim.has_output
     np.testing.assert_array_equal(lim.u_min, [-np.inf, -np.inf])
 
 
-def test_clip_move_puts_amplitude_last_and_never_returns_nan() -> None:
+def test_the_fallback_puts_amplitude_last_and_never_returns_nan() -> None:
+    # A NaN linear term (a NaN measurement) gives no finite solution: the fallback move is
+    # clipped to the rate window around u_(k-1), then to the range.
     lim = Limits.of(2, u_min=0.0, u_max=1.0, du_max=0.1)
-    np.testing.assert_array_equal(
-        lim.clip_move(np.array([0.9, -3.0]), np.array([0.5, 0.0])), [0.6, 0.0]
-    )
+    qp = MpcQp(np.eye(2), np.ones((1, 2)), 2, lim)
+
+    def fallback(move: list[float], u_prev: list[float]) -> list[float]:
+        res = qp.solve(np.full(2, np.nan), np.zeros(1), np.array(u_prev), np.array(move))
+        assert res.status is QpStatus.FALLBACK
+        return res.u
+
+    assert fallback([0.9, -3.0], [0.5, 0.0]) == [0.6, 0.0]
     # u_prev outside the range by more than a rate step: the range wins.
-    np.testing.assert_array_equal(
-        lim.clip_move(np.array([1.45, 0.3]), np.array([1.5, 0.3])), [1.0, 0.3]
-    )
+    assert fallback([1.45, 0.3], [1.5, 0.3]) == [1.0, 0.3]
     # NaN: hold u_prev; u_prev NaN as well: the range's point nearest 0.
-    out = lim.clip_move(np.array([np.nan, np.nan]), np.array([0.4, np.nan]))
-    np.testing.assert_array_equal(out, [0.4, 0.0])
+    assert fallback([math.nan, math.nan], [0.4, math.nan]) == [0.4, 0.0]
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -145,7 +149,7 @@ def test_output_rows_no_move_reaches_are_left_out() -> None:
     hess, g = random_problem(rng)
     g[:2] = 0.0  # the first two predicted steps are dead time
     qp = MpcQp(hess, g, 2, Limits.of(2, y_max=1.0))
-    np.testing.assert_array_equal(qp.output_rows, [2, 3, 4, 5])
+    assert qp.n_output_rows == 4  # steps 3..6
     # Their free response far above y_max does not make the problem infeasible.
     free = np.array([50.0, 50.0, 0.0, 0.0, 0.0, 0.0])
     res = qp.solve(np.zeros(6), free, np.zeros(2), np.zeros(2))
@@ -158,7 +162,8 @@ def test_infeasible_output_limits_are_softened_to_the_least_violation() -> None:
     res = qp.solve(np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1))
     assert res.status is QpStatus.SOFTENED
     assert res.u == [1.0]  # as close to the limit as the input allows
-    assert qp.output_violation(np.asarray(res.plan), np.zeros(1)) == pytest.approx(4.0)
+    assert res.plan is not None
+    assert 5.0 - float(res.plan[0]) == pytest.approx(4.0)  # the least violation of y >= 5
 
 
 def test_contradictory_input_limits_fall_back() -> None:
@@ -176,7 +181,7 @@ def test_a_failing_solver_falls_back_without_nan() -> None:
     rng = np.random.default_rng(4)
     hess, g = random_problem(rng, nu=5, ny=10)
     lim = Limits.of(2, u_min=0.0, u_max=0.1, du_max=0.01, y_min=-0.1, y_max=0.1)
-    qp = MpcQp(hess, g, 2, lim, iter_limit=1)
+    qp = MpcQp(hess, g, 2, lim, QpSettings(iter_limit=1))
     res = qp.solve(
         -50.0 * np.ones(10), np.zeros(10), np.array([0.05, 0.05]), np.array([np.nan, 9.0])
     )
@@ -197,7 +202,7 @@ def test_warm_start_needs_fewer_iterations_and_finds_the_same_solutions() -> Non
     seq = _sequence(rng, 60)
     out = {}
     for warm in (True, False):
-        qp = MpcQp(hess, g, 2, lim, warm_start=warm)
+        qp = MpcQp(hess, g, 2, lim, QpSettings(warm_start=warm))
         plans, iters = [], 0
         for h, free in seq:
             res = qp.solve(h, free, np.zeros(2), np.zeros(2))
@@ -246,7 +251,7 @@ def test_softened_rows_are_weighed_alike_in_the_problems_units() -> None:
     g = np.array([[1.0, 0.3], [-1.0, 0.2], [0.2, -1.0]])
     hess = np.diag([1e-4, 1.0])
     h = np.array([0.3, -0.4])
-    qp = MpcQp(hess, g, 1, Limits.of(1, y_max=-1.0), rho_soft=rho)
+    qp = MpcQp(hess, g, 1, Limits.of(1, y_max=-1.0), QpSettings(rho_soft=rho))
     res = qp.solve(h, np.zeros(3), np.zeros(1), np.zeros(1))
     assert res.status is QpStatus.SOFTENED and res.plan is not None
 
@@ -283,7 +288,7 @@ def test_output_limits_apply_output_by_output() -> None:
     lim = Limits.of(2, n=2, y_max=[np.inf, 0.5])
     assert lim.n == 2 and lim.has_output
     qp = MpcQp(hess, g, 2, lim)
-    np.testing.assert_array_equal(qp.output_rows, [1, 3, 5])
+    assert qp.n_output_rows == 3  # the rows of output 2: 1, 3, 5
     h = -10.0 * (g.T @ np.ones(6))  # pulls every output up
     res = qp.solve(h, np.zeros(6), np.zeros(2), np.zeros(2))
     assert res.status is QpStatus.OPTIMAL and res.plan is not None

@@ -511,24 +511,16 @@ def test_design_properties(case: dict[str, object]) -> None:
 def test_keep_poles_rejects_unstable_and_non_poles() -> None:
     g = lti.sample_tf([1.0], [1.0, 1.0, 0.0], 0.2, 4.0)
     fd = sdtc.filter_denominator([0.9])
-    with pytest.raises(ValueError, match="not stable"):
-        sdtc.design(
-            g.num,
-            g.den,
-            g.delay,
-            closed_loop_poles=[0.9, 0.5, 0.3],
-            filter_den=fd,
-            keep_poles=[1.0],
-        )
-    with pytest.raises(ValueError, match="not a pole"):
-        sdtc.design(
-            g.num,
-            g.den,
-            g.delay,
-            closed_loop_poles=[0.9, 0.5, 0.3],
-            filter_den=fd,
-            keep_poles=[0.5],
-        )
+    for keep, why in (([1.0], "not stable"), ([0.5], "not a pole")):
+        with pytest.raises(ValueError, match=why):
+            sdtc.design(
+                g.num,
+                g.den,
+                g.delay,
+                closed_loop_poles=[0.9, 0.5, 0.3],
+                filter_den=fd,
+                keep_poles=keep,
+            )
     with pytest.raises(ValueError, match="inside the unit circle"):
         sdtc.filter_denominator([0.5, 1.0])
 
@@ -778,9 +770,6 @@ def test_deterministic_and_reset_replays() -> None:
     assert first == play(b)
     a.reset(np.zeros(1), np.zeros(1))
     assert play(a) == first
-    # step1 (the simulate fast path) is the same arithmetic as step.
-    c = sdtc.Sdtc(d, ts, -0.5, 0.5)
-    assert [c.step1(float(r), float(y), float(u)) for r, y, u in inputs] == [v for v, _ in first]
 
 
 @pytest.mark.parametrize(

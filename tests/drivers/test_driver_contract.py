@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 from support.fake_daq import FakeBackend
+from support.serial_rigs import over_pty
 
 from drivers.base import Driver, DriverClosedError
 from drivers.calibration import Lm35
@@ -43,17 +44,17 @@ def rig(request: pytest.FixtureRequest) -> Iterator[Rig]:
     clock = ManualClock()
     if request.param == "tclab":
         with EmulatedTclab(clock=clock) as kit:
-            d = TclabDriver(kit.port, reply_timeout_s=0.5, handshake_timeout_s=1.0)
+            d = over_pty(TclabDriver, kit.port)
             yield Rig(d, lambda: np.array(kit.heater_pct) / 100.0)
             d.close()
     elif request.param == "board":
         with EmulatedChamberBoard(clock=clock) as board:
-            b = FramedBoardDriver(board.port, reply_timeout_s=0.5, handshake_timeout_s=1.0)
+            b = over_pty(FramedBoardDriver, board.port)
             yield Rig(b, lambda: np.array(board.duties))
             b.close()
     elif request.param == "usb6009":
-        fake = FakeBackend()
-        fake.ai_volts = {"ai0": 0.25, "ai1": 0.30}  # LM35: 25 °C and 30 °C
+        fake: FakeBackend = request.getfixturevalue("fake_daq")
+        fake.ai_volts["ai1"] = 0.30  # LM35: 25 °C and 30 °C
         u = Usb6009Driver(
             [
                 AnalogInput("t1", "ai0", "rse", -10.0, 10.0, Lm35()),

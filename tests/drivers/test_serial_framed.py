@@ -3,13 +3,16 @@ ScriptedPort, and the driver over a pty to the emulated board with faults inject
 
 from __future__ import annotations
 
+import functools
 import os
 import time
 from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 import pytest
 import serial
+from support.serial_rigs import opened, over_pty, scripted
 
 from drivers.faults import DriverFault, HandshakeError
 from drivers.reconnect import LinkState, ReconnectPolicy
@@ -24,7 +27,7 @@ from drivers.serial_framed import (
     frame_bytes,
     parse_frame,
 )
-from drivers.serial_port import ScriptedPort, scripted_transport
+from drivers.serial_port import ScriptedPort
 
 ID_REPLY = frame_bytes("ID", "CHB-1", "2.1.0", "1", "5")
 OFF_REPLY = frame_bytes("OFF", "0.0000", "0.0000")
@@ -126,20 +129,9 @@ def _handshake(port: ScriptedPort) -> ScriptedPort:
     return port.expect(b"$ID*0D\r\n", ID_REPLY).expect(b"$OFF*4F\r\n", OFF_REPLY)
 
 
-def _driver(port: ScriptedPort, **kw: object) -> FramedBoardDriver:
-    opts: dict[str, object] = {"reply_timeout_s": 0.1, "handshake_timeout_s": 0.3}
-    opts.update(kw)
-    return FramedBoardDriver(
-        port.name,
-        transport=scripted_transport(port, 115200, timeout_s=0.1),
-        **opts,  # type: ignore[arg-type]
-    )
-
-
-def _opened(port: ScriptedPort, **kw: object) -> FramedBoardDriver:
-    d = _driver(_handshake(port), **kw)
-    d.open()
-    return d
+# The driver on a scripted port; and opened, after the handshake above.
+_driver = functools.partial(scripted, FramedBoardDriver)
+_opened = functools.partial(opened, FramedBoardDriver, _handshake)
 
 
 def test_open_identifies_the_board_then_turns_it_off() -> None:
@@ -313,20 +305,13 @@ def test_unplug_then_reconnect_with_backoff_resets_the_sample_counter() -> None:
 
 
 @pytest.fixture
-def clock() -> ManualClock:
-    return ManualClock()
-
-
-@pytest.fixture
 def board(clock: ManualClock) -> Iterator[EmulatedChamberBoard]:
     with EmulatedChamberBoard(clock=clock) as dev:
         yield dev
 
 
-def _pty_driver(dev: EmulatedChamberBoard, **kw: object) -> FramedBoardDriver:
-    opts: dict[str, object] = {"reply_timeout_s": 0.5, "handshake_timeout_s": 1.0}
-    opts.update(kw)
-    return FramedBoardDriver(dev.port, **opts)  # type: ignore[arg-type]
+def _pty_driver(dev: EmulatedChamberBoard, **kw: Any) -> FramedBoardDriver:
+    return over_pty(FramedBoardDriver, dev.port, **kw)
 
 
 def test_driver_runs_the_emulated_board_over_a_pty(

@@ -7,17 +7,20 @@ Protocol reference: the TCLab firmware (github.com/jckantor/TCLab-sketch, TCLab-
 
 from __future__ import annotations
 
+import functools
 import time
 import types
 from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 import pytest
+from support.serial_rigs import opened, over_pty, scripted
 
 from drivers.faults import DriverFault, HandshakeError
 from drivers.reconnect import LinkState, ReconnectPolicy
 from drivers.serial_emulators import EmulatedChamberBoard, EmulatedTclab, ManualClock
-from drivers.serial_port import ScriptedPort, scripted_transport
+from drivers.serial_port import ScriptedPort
 from drivers.serial_tclab import TclabDriver, parse_number
 
 VER = b"TCLab Firmware 1.4.3 Arduino Uno\r\n"
@@ -31,20 +34,9 @@ def _handshake(port: ScriptedPort) -> ScriptedPort:
     )
 
 
-def _driver(port: ScriptedPort, **kw: object) -> TclabDriver:
-    opts: dict[str, object] = {"reply_timeout_s": 0.1, "handshake_timeout_s": 0.3}
-    opts.update(kw)
-    return TclabDriver(
-        port.name,
-        transport=scripted_transport(port, 115200, timeout_s=0.1),
-        **opts,  # type: ignore[arg-type]
-    )
-
-
-def _opened(port: ScriptedPort, **kw: object) -> TclabDriver:
-    d = _driver(_handshake(port), **kw)
-    d.open()
-    return d
+# The driver on a scripted port; and opened, after the handshake above.
+_driver = functools.partial(scripted, TclabDriver)
+_opened = functools.partial(opened, TclabDriver, _handshake)
 
 
 # ------------------------------------------------------------------------------ scripted
@@ -251,20 +243,13 @@ def test_parse_number_accepts_only_arduino_decimals() -> None:
 
 
 @pytest.fixture
-def clock() -> ManualClock:
-    return ManualClock()
-
-
-@pytest.fixture
 def kit(clock: ManualClock) -> Iterator[EmulatedTclab]:
     with EmulatedTclab(clock=clock) as dev:
         yield dev
 
 
-def _pty_driver(dev: EmulatedTclab, **kw: object) -> TclabDriver:
-    opts: dict[str, object] = {"reply_timeout_s": 0.5, "handshake_timeout_s": 1.0}
-    opts.update(kw)
-    return TclabDriver(dev.port, **opts)  # type: ignore[arg-type]
+def _pty_driver(dev: EmulatedTclab, **kw: Any) -> TclabDriver:
+    return over_pty(TclabDriver, dev.port, **kw)
 
 
 def test_read_heaters_asks_the_kit() -> None:

@@ -15,6 +15,7 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
+from support.hw_options import named_device
 
 from drivers.serial_tclab import TclabDriver
 
@@ -23,10 +24,9 @@ pytestmark = pytest.mark.realtime
 
 @pytest.fixture
 def port(request: pytest.FixtureRequest) -> str:
-    name = request.config.getoption("--tclab", default=None)
-    if not name:
-        pytest.skip("hardware test: pass --tclab=PORT to run it against a TCLab kit")
-    return str(name)
+    return named_device(
+        request, "--tclab", "hardware test: pass --tclab=PORT to run it against a TCLab kit"
+    )
 
 
 @pytest.fixture

@@ -1,8 +1,9 @@
 """The USB-6009 driver against a scripted backend: no hardware, no NI runtime, no sleeping.
 
-``FakeBackend`` stands in for nidaqmx behind the driver's seam. It keeps the state a real
-device would hold (volts on each AO channel, the level of each DO line), records every
-call, and raises real ``nidaqmx.errors`` objects when scripted to.
+``FakeBackend`` (tests/support/fake_daq.py, from the ``fake_daq`` fixture) stands in for
+nidaqmx behind the driver's seam. It keeps the state a real device would hold (volts on
+each AO channel, the level of each DO line), records every call, and raises real
+``nidaqmx.errors`` objects when scripted to.
 """
 
 from __future__ import annotations
@@ -67,10 +68,10 @@ def make(
 
 
 @pytest.fixture
-def be() -> FakeBackend:
-    fake = FakeBackend()
-    fake.ai_volts = {"ai0": 0.25, "ai1": 2.35}
-    return fake
+def be(fake_daq: FakeBackend) -> FakeBackend:
+    """The fake device (tests/conftest.py), AI1 at 2.35 V as well."""
+    fake_daq.ai_volts["ai1"] = 2.35
+    return fake_daq
 
 
 def assert_off(be: FakeBackend) -> None:
@@ -738,29 +739,19 @@ def ni_tasks(monkeypatch: pytest.MonkeyPatch) -> list[FakeNiTask]:
     return FakeNiTask.instances
 
 
+def _ai_chan(name: str, terminal: Any, v_min: float, v_max: float) -> tuple[Any, ...]:
+    """The call the backend must make of ``add_ai_voltage_chan`` for one input."""
+    kw = dict(terminal_config=terminal, min_val=v_min, max_val=v_max, units=c.VoltageUnits.VOLTS)
+    return ((name,), kw)
+
+
 def test_nidaqmx_backend_sets_every_ai_setting(ni_tasks: list[FakeNiTask]) -> None:
     task = NidaqmxBackend(timeout_s=0.5).create_ai_task("Dev1", [TEMP, RH])
     (ni,) = ni_tasks
     adds = [(args, kw) for kind, args, kw in ni.log if kind == "ai"]
     assert adds == [
-        (
-            ("Dev1/ai0",),
-            dict(
-                terminal_config=c.TerminalConfiguration.DIFF,
-                min_val=-1.0,
-                max_val=1.0,
-                units=c.VoltageUnits.VOLTS,
-            ),
-        ),
-        (
-            ("Dev1/ai1",),
-            dict(
-                terminal_config=c.TerminalConfiguration.RSE,
-                min_val=-10.0,
-                max_val=10.0,
-                units=c.VoltageUnits.VOLTS,
-            ),
-        ),
+        _ai_chan("Dev1/ai0", c.TerminalConfiguration.DIFF, -1.0, 1.0),
+        _ai_chan("Dev1/ai1", c.TerminalConfiguration.RSE, -10.0, 10.0),
     ]
     ni.read_value = [0.25, 2.35]  # nidaqmx: a list for several channels
     assert task.read() == [0.25, 2.35]

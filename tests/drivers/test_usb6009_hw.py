@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 import pytest
+from support.hw_options import named_device
 
 from drivers.calibration import Linear, Lm35
 from drivers.reconnect import LinkState
@@ -33,10 +34,9 @@ VOLTS = Linear(1.0, 0.0)
 
 @pytest.fixture
 def device(request: pytest.FixtureRequest) -> str:
-    dev = request.config.getoption("--usb6009", default=None)
-    if not dev:
-        pytest.skip("hardware test: pass --usb6009=DEV to run it against a USB-6009")
-    return str(dev)
+    return named_device(
+        request, "--usb6009", "hardware test: pass --usb6009=DEV to run it against a USB-6009"
+    )
 
 
 @pytest.fixture

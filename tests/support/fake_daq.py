@@ -2,15 +2,19 @@
 
 ``FakeBackend`` keeps the state a real device would hold (volts on each AO channel, the
 level of each DO line), records every call, and raises real ``nidaqmx.errors`` objects
-when scripted to. Shared by the driver's own tests, the driver contract suite and the
-start-up tests.
+when scripted to: the next call of one kind (``fail_next``), every call (``unplug``), or
+whatever a ``weather`` function says for each call (an error storm whose kinds change
+from call to call, ``errors_in_turn``). Shared by the driver's own tests, the driver
+contract suite, the start-up tests and the DAQ fault suite; the ``fake_daq`` and
+``fake_nidaqmx`` fixtures (tests/conftest.py) hand out a fresh one.
 """
 
 from __future__ import annotations
 
+import itertools
 import threading
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from nidaqmx.errors import DaqError
@@ -21,9 +25,19 @@ from drivers.usb6009 import AnalogInput, AnalogOutputDuty, DaqDeviceInfo, Digita
 DEVICE_GONE = -201003  # DEV_CANNOT_BE_ACCESSED
 TRANSFER_ABORTED = -50405  # PAL_TRANSFER_ABORTED
 
+# What a backend operation raises, given the operation's name ("create_ai", "ai.read",
+# "ao.write", "do.write", "close", "describe"); None lets the call through.
+Weather = Callable[[str], BaseException | None]
+
 
 def device_gone() -> DaqError:
     return DaqError("Device cannot be accessed.", DEVICE_GONE)
+
+
+def errors_in_turn(*make: Callable[[], BaseException]) -> Weather:
+    """Every call raises; the errors take turns (fresh nidaqmx error objects each time)."""
+    turn = itertools.cycle(make)
+    return lambda op: next(turn)()
 
 
 # ---------------------------------------------------------------------- the fake seam
@@ -42,6 +56,7 @@ class FakeBackend:
         self.ao_writes: list[list[float]] = []  # attempted, whether or not they failed
         self.do_writes: list[list[bool]] = []
         self.storm: BaseException | None = None  # raised by every call while set
+        self.weather: Weather | None = None  # asked about every call while set
         self.info = DaqDeviceInfo("23.5.0", "USB-6009", "0x01F2A3B4")  # what describe says
         self._fail: dict[str, list[BaseException]] = {}
         self._lock = threading.Lock()
@@ -63,6 +78,9 @@ class FakeBackend:
         with self._lock:
             if self.storm is not None:
                 raise self.storm
+            exc = None if self.weather is None else self.weather(op)
+            if exc is not None:
+                raise exc
             queue = self._fail.get(op)
             if queue:
                 raise queue.pop(0)
@@ -79,31 +97,46 @@ class FakeBackend:
         )
         self._check("create_ai")
         self.created["ai"] += 1
-        return FakeAiTask(self, [i.channel for i in inputs])
+        return FakeAiTask(self, "ai", [i.channel for i in inputs])
 
     def create_ao_task(self, device: str, outputs: Sequence[AnalogOutputDuty]) -> FakeAoTask:
         self.calls.append(("create_ao", device, [o.channel for o in outputs]))
         self._check("create_ao")
         self.created["ao"] += 1
-        return FakeAoTask(self, [o.channel for o in outputs])
+        return FakeAoTask(self, "ao", [o.channel for o in outputs])
 
     def create_do_task(self, device: str, lines: Sequence[DigitalTimeProportioned]) -> FakeDoTask:
         self.calls.append(("create_do", device, [(ln.line, ln.drive) for ln in lines]))
         self._check("create_do")
         self.created["do"] += 1
-        return FakeDoTask(self, [ln.line for ln in lines])
+        return FakeDoTask(self, "do", [ln.line for ln in lines])
 
     @property
     def creates(self) -> int:
         return sum(1 for call in self.calls if call[0].startswith("create"))
 
+    def attempts(self, op: str) -> int:
+        """How many calls of ``op`` ("create_ai", "describe" ...) were made, failed or not."""
+        return sum(1 for call in self.calls if call[0] == op)
+
     def open_tasks(self) -> int:
         return sum(self.created.values()) - sum(self.closed.values())
 
 
-class FakeAiTask:
-    def __init__(self, be: FakeBackend, channels: list[str]) -> None:
-        self.be, self.channels = be, channels
+class _FakeTask:
+    """One task on the fake device: ``kind`` ("ai", "ao", "do") over its channels."""
+
+    def __init__(self, be: FakeBackend, kind: str, channels: list[str]) -> None:
+        self.be, self.kind, self.channels = be, kind, channels
+
+    def close(self) -> None:
+        self.be.closed[self.kind] += 1
+        self.be._check("close")
+
+
+class FakeAiTask(_FakeTask):
+    def __init__(self, be: FakeBackend, kind: str, channels: list[str]) -> None:
+        super().__init__(be, kind, channels)
         self.reads = 0
 
     def read(self) -> list[float]:
@@ -115,15 +148,8 @@ class FakeAiTask:
         self.reads += 1
         return out
 
-    def close(self) -> None:
-        self.be.closed["ai"] += 1
-        self.be._check("close")
 
-
-class FakeAoTask:
-    def __init__(self, be: FakeBackend, channels: list[str]) -> None:
-        self.be, self.channels = be, channels
-
+class FakeAoTask(_FakeTask):
     def write(self, volts: Sequence[float], /) -> None:
         self.be.ao_writes.append(list(volts))
         self.be._check("ao.write")
@@ -131,25 +157,11 @@ class FakeAoTask:
             assert 0.0 <= v <= 5.0, f"{v} V is outside the AO range"
             self.be.ao_v[ch] = v
 
-    def close(self) -> None:
-        self.be.closed["ao"] += 1
-        self.be._check("close")
 
-
-class FakeDoTask:
-    def __init__(self, be: FakeBackend, lines: list[str]) -> None:
-        self.be, self.lines = be, lines
-
+class FakeDoTask(_FakeTask):
     def write(self, levels: Sequence[bool], /) -> None:
         self.be.do_writes.append(list(levels))
         self.be._check("do.write")
-        for ln, level in zip(self.lines, levels, strict=True):
+        for ln, level in zip(self.channels, levels, strict=True):
             assert isinstance(level, bool)
             self.be.do_level[ln] = level
-
-    def close(self) -> None:
-        self.be.closed["do"] += 1
-        self.be._check("close")
-
-
-# ---------------------------------------------------------------------- fixtures

@@ -1,13 +1,50 @@
-"""A subprocess's stdout lines, read on a thread, so a test can wait for them with a
-timeout (the service tests that start `chamber run` or a child process)."""
+"""Subprocesses of the tests: `chamber` started as the service runs it (``chamber_process``),
+and a subprocess's stdout lines, read on a thread, so that a test can wait for them with a
+timeout (``ProcLines``)."""
 
 from __future__ import annotations
 
+import contextlib
+import os
 import queue
 import subprocess
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+
+from support import CHAMBER, ROOT
+
+
+def service_env() -> dict[str, str]:
+    """This environment, unbuffered, without systemd's notify socket and watchdog (a test
+    run under systemd must not have its children talk to the manager)."""
+    env = {k: v for k, v in os.environ.items() if k not in ("NOTIFY_SOCKET", "WATCHDOG_USEC")}
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+@contextlib.contextmanager
+def chamber_process(*args: str, timeout_s: float = 20.0) -> Iterator[subprocess.Popen[str]]:
+    """`chamber ARGS` from the repository root, stdout and stderr piped as text, in
+    ``service_env()``; on the way out killed if it still runs, reaped (within
+    ``timeout_s``) and its pipes closed."""
+    proc = subprocess.Popen(
+        [CHAMBER, *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=service_env(),
+        cwd=ROOT,
+    )
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(timeout=timeout_s)
+        for stream in (proc.stdout, proc.stderr):
+            if stream is not None:
+                stream.close()
 
 
 class ProcLines:

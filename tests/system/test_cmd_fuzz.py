@@ -27,12 +27,13 @@ from chamber.compose import app
 from chamber.compose import drivers as hardware
 from chamber.config import load
 from chamber.runtime.clock import StopSignal, VirtualClock
-from chamber.runtime.loop import Loop, Tick
+from chamber.runtime.commands import MAX_PAYLOAD, VERBS
+from chamber.runtime.loop import Controllers, Guards, Hooks, Loop, Plant, SetpointSources, Tick
 from chamber.runtime.safety import Safety
 from chamber.service import run as service
 from chamber.telemetry import records
 from chamber.telemetry.zenoh import session as zenoh_session
-from chamber.telemetry.zenoh.sink import MAX_PAYLOAD, VERBS, ZenohSink, answer
+from chamber.telemetry.zenoh.sink import ZenohSink, answer
 
 META = records.Meta("fuzz", "min", 0.2, ("temperature",), ("heater",))
 
@@ -74,23 +75,27 @@ def _loop() -> Iterator[Running]:
     ticks: list[Tick] = []
     stop = threading.Event()
     loop = Loop(
-        driver=hardware.make_driver(cfg, built, parts, scenario, src),
-        controller=built.controller,
+        plant=Plant(
+            driver=hardware.make_driver(cfg, built, parts, scenario, src),
+            ts=cfg.sample_time,
+            u_min=built.u_min,
+            u_max=built.u_max,
+            u_safe=parts.u_safe,
+            seconds_per_unit=cfg.seconds_per_unit,
+        ),
+        controllers=Controllers(built.controller, parts.controllers),
         clock=clock,
-        ts=cfg.sample_time,
-        seconds_per_unit=cfg.seconds_per_unit,
-        u_min=built.u_min,
-        u_max=built.u_max,
-        u_safe=parts.u_safe,
-        setpoint=scenario.setpoint.at,
-        stop=stop,
-        on_tick=lambda t: ticks.append(t) if len(ticks) < 10 else None,
-        controllers=parts.controllers,
-        safety=Safety(parts.safety, built.model.n_outputs),
-        max_overruns=cfg.service.max_overruns,
-        rate_limit=service.rate_limit(cfg, r0, src),
-        programs=service.build_programs(cfg, built.model.n_outputs, src),
-        max_bad_readings=cfg.safety.max_bad_readings,
+        setpoints=SetpointSources(
+            scenario.setpoint.at,
+            service.rate_limit(cfg, r0, src),
+            service.build_programs(cfg, built.model.n_outputs, src),
+        ),
+        guards=Guards(
+            Safety(parts.safety, built.model.n_outputs),
+            cfg.service.max_overruns,
+            cfg.safety.max_bad_readings,
+        ),
+        hooks=Hooks(on_tick=lambda t: ticks.append(t) if len(ticks) < 10 else None, stop=stop),
     )
     thread = threading.Thread(target=loop.run, name="fuzz-loop", daemon=True)
     thread.start()
@@ -119,7 +124,7 @@ def state(loop: Loop) -> tuple[Any, ...]:
             json.dumps(saved, sort_keys=True),
             loop.state,
             loop.controller_name,
-            loop._program is None,
+            loop.setpoints.program is None,
             tuple(a.code for a in loop.safety.active()),
         )
 

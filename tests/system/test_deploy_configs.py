@@ -3,12 +3,12 @@ ones run as the service would (virtual clock)."""
 
 from __future__ import annotations
 
-import argparse
 import io
 from pathlib import Path
 
 import pytest
 from support import DEPLOY
+from support.service_run import run_args
 
 from chamber.cli import main as cli
 from chamber.config import load
@@ -47,9 +47,8 @@ EMULATED = [p for p in CONFIGS if load(p).driver.type == "emulated"]
 @pytest.mark.parametrize("path", EMULATED, ids=[p.name for p in EMULATED])
 def test_emulated_examples_run_as_the_service(path: Path) -> None:
     cfg = load(path)
-    args = argparse.Namespace(speed=None, duration=20.0, id=None, log_dir=None)
     out, err = io.StringIO(), io.StringIO()
-    rc = service.run(cfg, str(path), args, clock=VirtualClock(), out=out, err=err)
+    rc = service.run(cfg, str(path), run_args(20.0), clock=VirtualClock(), out=out, err=err)
     assert rc == 0, err.getvalue()
     lines = out.getvalue().splitlines()
     assert len(lines) == 1 + round(20.0 / cfg.sample_time) + 1  # header, ticks 0..K

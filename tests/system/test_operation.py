@@ -4,7 +4,6 @@ as `chamber run`."""
 
 from __future__ import annotations
 
-import argparse
 import io
 from pathlib import Path
 from typing import Any
@@ -12,6 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 from support.service_loop import composed_loop, deploy_config
+from support.service_run import run_args, unclean_state
 
 from chamber.runtime.clock import VirtualClock
 from chamber.runtime.loop import Loop, Tick
@@ -136,9 +136,8 @@ def test_safe_mode_latches_until_reset() -> None:
 
 def test_the_mimo_chamber_tracks_both_outputs() -> None:
     cfg = _cfg("emulated-mimo.toml")
-    args = argparse.Namespace(speed=None, duration=None, id=None, log_dir=None)
     out, err = io.StringIO(), io.StringIO()
-    assert service.run(cfg, "<mimo>", args, clock=VirtualClock(), out=out, err=err) == 0
+    assert service.run(cfg, "<mimo>", run_args(), clock=VirtualClock(), out=out, err=err) == 0
     loop, ticks, _ = _loop(cfg)
     loop.run(75.0)
     last = ticks[-1]
@@ -148,17 +147,7 @@ def test_the_mimo_chamber_tracks_both_outputs() -> None:
 
 def test_resume_after_a_short_outage_restores_the_saved_state(tmp_path: Path) -> None:
     store = StateStore(tmp_path / "state.json")
-    saved = {
-        "mode": "run",
-        "setpoint": [24.0],
-        "controller": "robust",
-        "u_applied": [0.3],
-        "manual_u": None,
-        "program": None,
-        "t": 100.0,
-        "wall_time": 1000.0,
-        "clean_exit": False,
-    }
+    saved = unclean_state(24.0, 0.3, 0.0, controller="robust", t=100.0, wall_time=1000.0)
     store.save(saved)
     policy = PowerFailPolicy("resume", 300.0)
     decision = decide_start(store.load(), "monitor", policy, wall=lambda: 1060.0)

@@ -25,6 +25,8 @@ import numpy as np
 import pytest
 from support import DEPLOY
 from support.array_only import array_only
+from support.cli_run import assert_one_line_error, write_config
+from support.examples import MINUTES, SECONDS, chamber_342, example3, mimo_538_model, p22_model
 
 from chamber.cli import main as cli
 from chamber.common import outputs
@@ -34,60 +36,8 @@ from chamber.config import ConfigError, parse
 from controllers import carima, gpc_mr
 from sim_plant.plant import MeasurementNoise
 
-# Example 3 of chapter 3 (3.35), seconds: e^(-4s)/(s(s + 1)), Ts = 0.2 s, Table 1's run.
-EX3 = """\
-time_unit = "s"
-sample_time = {ts}
-[model]
-num = [1.0]
-den = [1.0, 1.0, 0.0]
-delay = {delay}
-[controller]
-type = "sdtc"
-closed_loop_poles = [0.9, 0.5, 0.3]
-filter_poles = [0.87, 0.965]
-[scenario]
-duration = {duration}
-setpoint = [[0.0, 1.0]]
-input_disturbance = [[65.0, -0.1]]
-noise = {{ start = 120.0, variance = 0.001, seed = 1 }}
-"""
-
-# The chamber of §3.5 designed on (3.42), minutes: 0.6 e^(-delay s)/s.
-CHAMBER = """\
-time_unit = "min"
-sample_time = 0.2
-[model]
-num = [0.6]
-den = [1.0, 0.0]
-delay = {delay}
-[controller]
-type = "sdtc"
-closed_loop_poles = [0.9]
-filter_poles = [0.9, 0.95]
-"""
-
-# The chamber's temperature alone, P22 of (5.38), minutes.
-SISO = """\
-time_unit = "min"
-sample_time = 0.2
-[model]
-num = [23.66]
-den = [36.71, 1.0]
-delay = {delay}
-[scenario]
-duration = 10.0
-setpoint = [[0.0, 1.0]]
-"""
-
-# (5.38), minutes: humidity and temperature by humidifier and heater.
-MIMO = """\
-time_unit = "min"
-sample_time = 0.2
-[model]
-num = [[[10.6], [-7.099]], [[-1.123], [23.66]]]
-den = [[[2.738, 1.0], [6.482, 1.0]], [[2.829, 1.0], [36.71, 1.0]]]
-delay = [[{d11}, {d12}], [{d21}, {d22}]]
+# The MIMO chamber's run: steps of both set-points, a load on the heater, noise.
+MIMO_SCENARIO = """\
 [scenario]
 duration = {duration}
 setpoint = [[0.0, [0.0, 0.0]], [1.0, [2.0, 1.0]]]
@@ -95,9 +45,9 @@ input_disturbance = [[20.0, [0.0, -0.05]]]
 noise = {{ start = 10.0, variance = 0.0001, seed = 3 }}
 """
 
-GPC_MR = """\
-time_unit = "min"
-sample_time = 0.2
+GPC_MR = (
+    MINUTES
+    + """\
 [model]
 num = [[[23.66], [-1.123]]]
 den = [[[36.71, 1.0], [2.829, 1.0]]]
@@ -109,37 +59,22 @@ control_horizon = {nu}
 r1 = 0.5
 r2 = 0.1
 """
+)
 
-DISCRETE = """\
-time_unit = "s"
-sample_time = 0.2
-[model]
-domain = "z"
-num = [0.0, 0.5]
-den = [1.0, -0.5]
-delay_steps = {steps}
-[controller]
-type = "pid"
-kp = 0.5
-ti = 2.0
-[scenario]
-duration = 10.0
-setpoint = [[0.0, 1.0]]
-"""
+PID = '[controller]\ntype = "pid"\nkp = 0.5\nti = 2.0\n'
 
-STATE_SPACE = """\
-time_unit = "s"
-sample_time = 0.2
-[model]
-a = [[-1.0]]
-b = [[1.0]]
-c = [[1.0]]
-delay = {delay}
-[controller]
-type = "pid"
-kp = 0.5
-ti = 2.0
-"""
+DISCRETE = (
+    SECONDS.format(ts=0.2)
+    + '[model]\ndomain = "z"\nnum = [0.0, 0.5]\nden = [1.0, -0.5]\ndelay_steps = {steps}\n'
+    + PID
+    + "[scenario]\nduration = 10.0\nsetpoint = [[0.0, 1.0]]\n"
+)
+
+STATE_SPACE = (
+    SECONDS.format(ts=0.2)
+    + "[model]\na = [[-1.0]]\nb = [[1.0]]\nc = [[1.0]]\ndelay = {delay}\n"
+    + PID
+)
 
 DECENTRALIZED = """
 [controller]
@@ -157,20 +92,25 @@ SDTC_LOOP = "closed_loop_poles = [0.9, 0.5]\nfilter_poles = [0.95, 0.97]"
 
 
 def ex3(delay: float = 4.0, ts: float = 0.2, duration: float = 150.0) -> str:
-    return EX3.format(delay=delay, ts=ts, duration=duration)
+    """Example 3 of chapter 3 (3.35), seconds, with Table 1's run."""
+    return example3(delay=delay, ts=ts, duration=duration)
+
+
+def siso(delay: float) -> str:
+    """The chamber's temperature alone, P22 of (5.38), minutes, and a unit step."""
+    return MINUTES + p22_model(delay) + "[scenario]\nduration = 10.0\nsetpoint = [[0.0, 1.0]]\n"
 
 
 def gpc(horizon: int, delay: float = 1.86, extra: str = "") -> str:
     ctrl = f'[controller]\ntype = "gpc"\nhorizon = {horizon}\n{extra}'
-    return SISO.format(delay=delay) + ctrl
+    return siso(delay) + ctrl
 
 
 def mimo(extra_samples: int = 0, duration: float = 40.0, d22: float | None = None) -> str:
-    d = [0.22, 0.13, 0.0, 1.86 if d22 is None else d22]
-    delays = {
-        k: x + 0.2 * extra_samples for k, x in zip(("d11", "d12", "d21", "d22"), d, strict=True)
-    }
-    return MIMO.format(duration=duration, **delays)
+    """(5.38), its dead times ``extra_samples`` samples longer (or d22 another)."""
+    d = [[0.22, 0.13], [0.0, 1.86 if d22 is None else d22]]
+    delays = [[x + 0.2 * extra_samples for x in row] for row in d]
+    return MINUTES + mimo_538_model(delays) + MIMO_SCENARIO.format(duration=duration)
 
 
 def gpc_dtc(p: int, extra_samples: int = 0, nu: int = 1, extra: str = "") -> str:
@@ -205,24 +145,10 @@ def traced() -> Iterator[list[int]]:
         tracemalloc.stop()
 
 
-def _write(tmp_path: Path, text: str) -> Path:
-    p = tmp_path / "loop.toml"
-    p.write_text(text, encoding="utf-8")
-    return p
-
-
 def _args(command: str, cfg: Path, tmp_path: Path) -> list[str]:
     if command == "simulate":
         return ["simulate", str(cfg), "--json", "--csv", str(tmp_path / "out.csv")]
     return ["design", str(cfg), "--json"]
-
-
-def _one_line_error(err: str, out: str, cfg: Path, needles: tuple[str, ...]) -> None:
-    assert out == ""
-    assert err.endswith("\n") and err.count("\n") == 1, err
-    assert err.startswith(f"chamber: {cfg}: "), err
-    for needle in needles:
-        assert needle in err, (needle, err)
 
 
 # ------------------------------------------------------------------------ refused inputs
@@ -295,7 +221,7 @@ REFUSED: list[tuple[str, str, tuple[str, ...], tuple[str, ...]]] = [
     ("sample_time 1e-300", ex3(ts=1e-300), BOTH, ("sample_time",)),
     (
         "plant delay",
-        ex3() + "[plant]\nnum = [1.0]\nden = [1.0, 1.0, 0.0]\ndelay = 30000.0\n",
+        example3(plant_delay=30000.0),
         BOTH,
         ("plant.delay: a dead time of 150000 samples", "limits.delay_samples"),
     ),
@@ -331,7 +257,7 @@ def test_refused_at_once_in_one_line(
     refused: tuple[str, ...],
     needles: tuple[str, ...],
 ) -> None:
-    cfg = _write(tmp_path, text)
+    cfg = write_config(tmp_path, text)
     for command in refused:
         t0 = time.perf_counter()
         with traced() as peak:
@@ -339,7 +265,7 @@ def test_refused_at_once_in_one_line(
         elapsed = time.perf_counter() - t0
         cap = capsys.readouterr()
         assert rc == 2, (command, cap.err)
-        _one_line_error(cap.err, cap.out, cfg, needles)
+        assert_one_line_error(cap.err, cap.out, cfg, needles)
         # Refused before anything was allocated: well below any limit, and at once.
         assert peak[0] < 16 << 20, peak[0]
         assert elapsed < 10.0, elapsed
@@ -351,7 +277,7 @@ def test_a_long_scenario_is_refused_alike_by_every_command(
 ) -> None:
     # The scenario drives simulate and an emulated run: check-config refuses it too, in
     # the very same line.
-    cfg = _write(tmp_path, ex3(duration=1e9))
+    cfg = write_config(tmp_path, ex3(duration=1e9))
     lines = []
     for argv in (["design", str(cfg)], ["simulate", str(cfg)], ["check-config", str(cfg)]):
         assert cli.main(argv) == 2
@@ -394,10 +320,10 @@ def test_a_long_delay_names_the_delay_not_the_horizon() -> None:
 def test_limits_table_is_validated(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], limits: str, needles: tuple[str, ...]
 ) -> None:
-    cfg = _write(tmp_path, ex3() + "\n[limits]\n" + limits + "\n")
+    cfg = write_config(tmp_path, ex3() + "\n[limits]\n" + limits + "\n")
     assert cli.main(["design", str(cfg), "--json"]) == 2
     cap = capsys.readouterr()
-    _one_line_error(cap.err, cap.out, cfg, needles)
+    assert_one_line_error(cap.err, cap.out, cfg, needles)
 
 
 def test_defaults() -> None:
@@ -409,10 +335,10 @@ def test_raised_delay_limit_is_refused_by_memory_instead(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     text = with_limits(ex3(delay=20000.0), delay_samples=200_000, memory_mb=4)
-    cfg = _write(tmp_path, text)
+    cfg = write_config(tmp_path, text)
     assert cli.main(["design", str(cfg), "--json"]) == 2
     cap = capsys.readouterr()
-    _one_line_error(
+    assert_one_line_error(
         cap.err,
         cap.out,
         cfg,
@@ -431,23 +357,23 @@ def test_raised_delay_limit_lets_a_100000_sample_sdtc_through() -> None:
 def test_memory_limit_bounds_a_horizon_both_ways(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    cfg = _write(tmp_path, with_limits(gpc(2000), memory_mb=16))
+    cfg = write_config(tmp_path, with_limits(gpc(2000), memory_mb=16))
     assert cli.main(["design", str(cfg), "--json"]) == 2
     cap = capsys.readouterr()
-    _one_line_error(cap.err, cap.out, cfg, ("controller.horizon", "limit 16 MiB"))
-    cfg = _write(tmp_path, with_limits(gpc(2000), memory_mb=128))
+    assert_one_line_error(cap.err, cap.out, cfg, ("controller.horizon", "limit 16 MiB"))
+    cfg = write_config(tmp_path, with_limits(gpc(2000), memory_mb=128))
     assert cli.main(["design", str(cfg), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["horizon"] == 2000
 
 
 def test_ticks_limit_both_ways(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    cfg = _write(tmp_path, with_limits(ex3(duration=3000.0), ticks=10_000))
+    cfg = write_config(tmp_path, with_limits(ex3(duration=3000.0), ticks=10_000))
     assert cli.main(["simulate", str(cfg), "--json"]) == 2
     cap = capsys.readouterr()
-    _one_line_error(
+    assert_one_line_error(
         cap.err, cap.out, cfg, ("scenario.duration", "15001 ticks", "10000", "limits.ticks")
     )
-    cfg = _write(tmp_path, with_limits(ex3(duration=3000.0), ticks=15_001))
+    cfg = write_config(tmp_path, with_limits(ex3(duration=3000.0), ticks=15_001))
     assert cli.main(["simulate", str(cfg), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["ticks"] == 15_001
 
@@ -455,10 +381,10 @@ def test_ticks_limit_both_ways(tmp_path: Path, capsys: pytest.CaptureFixture[str
 def test_simulate_memory_is_checked_against_the_limit(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    cfg = _write(tmp_path, with_limits(ex3(duration=3000.0), memory_mb=1))
+    cfg = write_config(tmp_path, with_limits(ex3(duration=3000.0), memory_mb=1))
     assert cli.main(["simulate", str(cfg), "--json"]) == 2
     cap = capsys.readouterr()
-    _one_line_error(
+    assert_one_line_error(
         cap.err, cap.out, cfg, ("scenario.duration: the simulation of 15001 ticks needs about",)
     )
 
@@ -466,7 +392,7 @@ def test_simulate_memory_is_checked_against_the_limit(
 # ------------------------------------------------------------- estimates against the peaks
 
 ESTIMATED: list[tuple[str, str]] = [
-    ("sdtc, integrating, d = 2000", CHAMBER.format(delay=400.0)),
+    ("sdtc, integrating, d = 2000", chamber_342(delay=400.0)),
     ("sdtc, example 3, d = 1500", ex3(delay=300.0)),
     ("gpc, N = 600", gpc(600, delay=0.0)),
     ("gpc, d = 300, N = 100", gpc(100, delay=60.0, extra="control_horizon = 3\n")),
@@ -612,7 +538,7 @@ def _metrics_before(res: simulate.SimResult) -> dict[str, Any]:
 
 RUNS = {
     "siso": ex3(),
-    "siso, delay 20 % longer": ex3() + "[plant]\nnum = [1.0]\nden = [1.0, 1.0, 0.0]\ndelay = 4.8\n",
+    "siso, delay 20 % longer": example3(plant_delay=4.8),
     "mimo": gpc_dtc(6, extra=""),
     "mimo decentralized": mimo() + DECENTRALIZED.format(second="sdtc", keys=SDTC_LOOP),
 }
@@ -706,7 +632,7 @@ def test_fast_siso_path_equals_array_path_in_chunks() -> None:
 def test_csv_is_written_through_the_atomic_target(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    cfg = _write(tmp_path, ex3())
+    cfg = write_config(tmp_path, ex3())
     out_csv = tmp_path / "run.csv"
     assert cli.main(["simulate", str(cfg), "--json", "--csv", str(out_csv)]) == 0
     metrics = json.loads(capsys.readouterr().out)
@@ -726,7 +652,7 @@ def test_csv_is_written_through_the_atomic_target(
 def test_csv_replaces_another_file_only_with_force(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    cfg = _write(tmp_path, ex3())
+    cfg = write_config(tmp_path, ex3())
     other = tmp_path / "notes.txt"
     other.write_text("not a simulate CSV\n", encoding="utf-8")
     assert cli.main(["simulate", str(cfg), "--json", "--csv", str(other)]) == 2
@@ -746,7 +672,7 @@ def test_bad_csv_target_fails_before_any_work(
         raise AssertionError("the design started before the --csv target was checked")
 
     monkeypatch.setattr(app, "build", no_work)
-    cfg = _write(tmp_path, ex3())
+    cfg = write_config(tmp_path, ex3())
     (tmp_path / "adir").mkdir()
     assert cli.main(["simulate", str(cfg), "--csv", str(tmp_path / "adir")]) == 2
     cap = capsys.readouterr()
@@ -765,7 +691,7 @@ def test_a_run_that_fails_midway_leaves_no_file(
         raise RuntimeError("the disk filled up")
 
     monkeypatch.setattr(simulate, "write_rows", rows_then_fail)
-    cfg = _write(tmp_path, ex3())
+    cfg = write_config(tmp_path, ex3())
     out_csv = tmp_path / "run.csv"
     args = cli.parser().parse_args(["simulate", str(cfg), "--csv", str(out_csv)])
     with pytest.raises(RuntimeError, match="disk filled"):

@@ -10,7 +10,8 @@
 - A runtime fault (a telemetry port already taken, a full disk under the MCAP log, the
   CSV tick log or the state file): a warning line when it starts, repeated while it
   lasts (not every tick), a line when it clears, and the failing source in the status
-  line and the status payload's ``faults``.
+  line and the status payload's ``faults`` (the registry's own rules are in
+  tests/chamber/runtime/test_health.py).
 
 The service runs in-process: on a virtual clock, or at a very high --speed through
 chamber.cli.main.main. Nothing here sleeps; the longest wait is the board's one-second
@@ -19,12 +20,11 @@ handshake in the probe of a device that does not answer.
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import errno
 import io
 import itertools
 import os
-import socket
 import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -34,21 +34,24 @@ import pytest
 import serial
 from nidaqmx.errors import DaqError, DaqNotFoundError
 from support import DEPLOY
+from support.cli_run import edit_once, one_error_line, run_main, write_config
+from support.disk import DiskFile
 from support.fake_daq import FakeBackend
+from support.net import free_endpoint
+from support.service_run import run_args
 
 import drivers.usb6009
-from chamber.cli import main as cli
 from chamber.config import load
 from chamber.runtime.clock import VirtualClock
-from chamber.runtime.health import Health
 from chamber.runtime.loop import Loop, Tick
 from chamber.runtime.sdnotify import Notifier
 from chamber.runtime.state import StateStore
 from chamber.runtime.ticklog import TickLog
 from chamber.service import run as service
+from chamber.service import sinks as service_sinks
 from chamber.telemetry import records
-from chamber.telemetry.mcap import sink as mcap_sink
-from chamber.telemetry.mcap.sink import McapSink
+from chamber.telemetry.mcap import codec as mcap_sink
+from chamber.telemetry.mcap.writer import McapSink
 from chamber.telemetry.zenoh import session as zenoh_session
 from chamber.telemetry.zenoh import sink as zenoh_sink
 from chamber.telemetry.zenoh.sink import ZenohSink
@@ -59,44 +62,19 @@ from drivers.serial_framed import format_frame
 FAST = ["--speed", "100000", "--duration", "0.4"]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _edit(text: str, old: str, new: str) -> str:
-    assert text.count(old) == 1, old
-    return text.replace(old, new)
-
-
 def _after(text: str, header: str, line: str) -> str:
     """``line`` as the first key of the section ``header`` (which must be there)."""
-    return _edit(text, f"{header}\n", f"{header}\n{line}\n")
+    return edit_once(text, f"{header}\n", f"{header}\n{line}\n")
 
 
 def _write(tmp_path: Path, text: str, name: str = "chamber.toml") -> Path:
-    path = tmp_path / name
-    path.write_text(text, encoding="utf-8")
-    return path
-
-
-def _cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, list[str], list[str]]:
-    rc = cli.main(list(argv))
-    got = capsys.readouterr()
-    return rc, got.out.splitlines(), got.err.splitlines()
-
-
-def _one_error(err: list[str]) -> str:
-    assert len(err) == 1, err
-    assert "Traceback" not in err[0] and err[0].startswith("chamber: ")
-    return err[0]
+    return write_config(tmp_path, text, name)
 
 
 def _emulated(tmp_path: Path) -> str:
     """deploy/emulated.toml, its zenoh session on a free loopback port."""
     text = (DEPLOY / "emulated.toml").read_text(encoding="utf-8")
-    return text + f'\n[telemetry]\nlisten = ["tcp/127.0.0.1:{_free_port()}"]\n'
+    return text + f'\n[telemetry]\nlisten = ["{free_endpoint()}"]\n'
 
 
 def _listen(text: str, endpoint: str) -> str:
@@ -117,7 +95,7 @@ SERIAL = [("tclab.toml", "/dev/ttyACM0"), ("serial-board.toml", "/dev/chamber/se
 
 def _serial_config(tmp_path: Path, name: str, old_port: str, port: str) -> Path:
     text = (DEPLOY / name).read_text(encoding="utf-8")
-    text = _edit(text, f'port = "{old_port}"', f'port = "{port}"')
+    text = edit_once(text, f'port = "{old_port}"', f'port = "{port}"')
     text = text.replace('"/var/lib/chamber/state.json"', f'"{tmp_path}/state.json"')
     return _write(tmp_path, text, name)
 
@@ -141,15 +119,15 @@ def test_a_serial_port_that_is_not_there_is_one_line_exit_2_and_leaves_nothing(
     port, why = _not_a_port(tmp_path, kind)
     cfg = _serial_config(tmp_path, name, old_port, port)
     logs = tmp_path / "logs"
-    rc, out, err = _cli(capsys, "run", str(cfg), *FAST, "--log-dir", str(logs))
+    rc, out, err = run_main(capsys, "run", str(cfg), *FAST, "--log-dir", str(logs))
     assert rc == 2 and out == []
-    line = _one_error(err)
+    line = one_error_line(err)
     assert line == f"chamber: {cfg}: driver.port: cannot open {port!r}: {why}"
     assert _leftovers(logs) == [] and not (tmp_path / "state.json").exists()
     # The probe opens the same way and fails the same way; plain check-config opens nothing.
-    rc, out, err = _cli(capsys, "check-config", str(cfg), "--probe")
-    assert rc == 2 and out == [] and _one_error(err) == line
-    rc, out, err = _cli(capsys, "check-config", str(cfg))
+    rc, out, err = run_main(capsys, "check-config", str(cfg), "--probe")
+    assert rc == 2 and out == [] and one_error_line(err) == line
+    rc, out, err = run_main(capsys, "check-config", str(cfg))
     assert rc == 0 and err == [] and out[0].startswith(f"{cfg}: ok")
 
 
@@ -160,8 +138,8 @@ def test_a_serial_device_that_answers_wrongly_is_one_line_exit_1(
     with EmulatedTclab() as kit:
         cfg = _serial_config(tmp_path, "serial-board.toml", "/dev/chamber/serial", kit.port)
         logs = tmp_path / "logs"
-        rc, out, err = _cli(capsys, "run", str(cfg), *FAST, "--log-dir", str(logs))
-        line = _one_error(err)
+        rc, out, err = run_main(capsys, "run", str(cfg), *FAST, "--log-dir", str(logs))
+        line = one_error_line(err)
         assert rc == 1 and out == []
         assert line.startswith(f"chamber: {cfg}: driver.port: {kit.port}: not a chamber board")
         assert _leftovers(logs) == [] and not (tmp_path / "state.json").exists()
@@ -170,18 +148,9 @@ def test_a_serial_device_that_answers_wrongly_is_one_line_exit_1(
 
 def _usb6009_config(tmp_path: Path) -> Path:
     text = (DEPLOY / "usb6009.toml").read_text(encoding="utf-8")
-    text = _edit(text, '"/var/lib/chamber/state.json"', f'"{tmp_path}/state.json"')
-    text = _edit(text, '"/var/log/chamber"', f'"{tmp_path}/logs"')
+    text = edit_once(text, '"/var/lib/chamber/state.json"', f'"{tmp_path}/state.json"')
+    text = edit_once(text, '"/var/log/chamber"', f'"{tmp_path}/logs"')
     return _write(tmp_path, text, "usb6009.toml")
-
-
-@pytest.fixture
-def daq(monkeypatch: pytest.MonkeyPatch) -> FakeBackend:
-    """The NI backend every Usb6009Driver gets: a fake (tests/test_usb6009.py)."""
-    be = FakeBackend()
-    be.ai_volts = {"ai0": 0.25}
-    monkeypatch.setattr(drivers.usb6009, "NidaqmxBackend", lambda: be)
-    return be
 
 
 NI_MISSING = "NI-DAQmx is not installed on this machine"
@@ -207,21 +176,21 @@ NI_MISSING = "NI-DAQmx is not installed on this machine"
 def test_a_usb6009_that_cannot_be_opened_is_one_line_and_leaves_nothing(
     tmp_path: Path,
     capsys: pytest.CaptureFixture[str],
-    daq: FakeBackend,
+    fake_nidaqmx: FakeBackend,
     error: Callable[[], BaseException],
     rc: int,
     why: str,
 ) -> None:
     cfg = _usb6009_config(tmp_path)
-    daq.storm = error()
-    got, out, err = _cli(capsys, "run", str(cfg), *FAST)
-    line = _one_error(err)
+    fake_nidaqmx.storm = error()
+    got, out, err = run_main(capsys, "run", str(cfg), *FAST)
+    line = one_error_line(err)
     assert got == rc and out == []
     assert line.startswith(f"chamber: {cfg}: driver.device: ") and why in line
     assert (rc == 2) == ("cannot open USB-6009 'Dev1': " in line)
     # Before the fix the run left an empty CSV tick log and an MCAP file here.
     assert _leftovers(tmp_path / "logs") == [] and not (tmp_path / "state.json").exists()
-    assert daq.open_tasks() == 0
+    assert fake_nidaqmx.open_tasks() == 0
 
 
 def test_without_ni_daqmx_installed_run_and_probe_say_so(
@@ -236,8 +205,8 @@ def test_without_ni_daqmx_installed_run_and_probe_say_so(
         pytest.skip("NI-DAQmx is installed here")
     cfg = _usb6009_config(tmp_path)
     for argv in (["run", str(cfg), *FAST], ["check-config", str(cfg), "--probe"]):
-        rc, out, err = _cli(capsys, *argv)
-        assert rc == 2 and out == [] and NI_MISSING in _one_error(err)
+        rc, out, err = run_main(capsys, *argv)
+        assert rc == 2 and out == [] and NI_MISSING in one_error_line(err)
     assert _leftovers(tmp_path / "logs") == []
 
 
@@ -250,7 +219,7 @@ def test_probe_asks_the_tclab_for_its_version_only(
     with EmulatedTclab() as kit:
         kit.q = [50.0, 0.0]  # a heater on: the probe must leave it so
         cfg = _serial_config(tmp_path, "tclab.toml", "/dev/ttyACM0", kit.port)
-        rc, out, err = _cli(capsys, "check-config", str(cfg), "--probe")
+        rc, out, err = run_main(capsys, "check-config", str(cfg), "--probe")
         assert rc == 0 and err == []
         assert out[0].startswith(f"{cfg}: ok")
         assert out[1:] == [
@@ -267,7 +236,7 @@ def test_probe_asks_the_board_for_its_identity_only(
     with EmulatedChamberBoard(board_model="CHB-1", firmware="2.1.0") as board:
         board.duty = [0.5, 0.25]
         cfg = _serial_config(tmp_path, "serial-board.toml", "/dev/chamber/serial", board.port)
-        rc, out, err = _cli(capsys, "check-config", str(cfg), "--probe")
+        rc, out, err = run_main(capsys, "check-config", str(cfg), "--probe")
         assert rc == 0 and err == []
         assert out[1:] == [
             f"{cfg}: probe: chamber board on {board.port}: CHB-1, firmware 2.1.0, "
@@ -290,27 +259,29 @@ def test_probe_of_a_device_that_does_not_answer_is_one_line_exit_2(
     with EmulatedChamberBoard() as board:
         board.set_answering(False)
         path = _serial_config(tmp_path, "serial-board.toml", "/dev/chamber/serial", board.port)
-        cfg = _write(tmp_path, _edit(path.read_text(), "timeout = 0.2", "timeout = 0.05"))
-        rc, out, err = _cli(capsys, "check-config", str(cfg), "--probe")
+        cfg = _write(tmp_path, edit_once(path.read_text(), "timeout_s = 0.2", "timeout_s = 0.05"))
+        rc, out, err = run_main(capsys, "check-config", str(cfg), "--probe")
         assert rc == 2 and out == []
-        assert f"driver.port: {board.port}: no valid ID reply" in _one_error(err)
+        assert f"driver.port: {board.port}: no valid ID reply" in one_error_line(err)
         _assert_closed(board.port)
 
 
 def test_probe_reports_ni_daqmx_and_the_device_without_a_task(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str], daq: FakeBackend
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], fake_nidaqmx: FakeBackend
 ) -> None:
     cfg = _usb6009_config(tmp_path)
-    rc, out, err = _cli(capsys, "check-config", str(cfg), "--probe")
+    rc, out, err = run_main(capsys, "check-config", str(cfg), "--probe")
     assert rc == 0 and err == []
     assert out[1:] == [f"{cfg}: probe: NI-DAQmx 23.5.0, device 'Dev1': USB-6009, serial 0x01F2A3B4"]
-    assert daq.calls == [("describe", "Dev1")] and daq.creates == 0  # nothing written
+    assert (
+        fake_nidaqmx.calls == [("describe", "Dev1")] and fake_nidaqmx.creates == 0
+    )  # nothing written
 
 
 def test_probe_of_the_emulated_driver_names_the_plant(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    rc, out, err = _cli(capsys, "check-config", str(DEPLOY / "emulated.toml"), "--probe")
+    rc, out, err = run_main(capsys, "check-config", str(DEPLOY / "emulated.toml"), "--probe")
     assert rc == 0 and err == []
     assert out[1].startswith(f"{DEPLOY / 'emulated.toml'}: probe: emulated plant: ")
     assert "1 output(s) x 1 input(s)" in out[1] and "output now 20.7" in out[1]
@@ -321,16 +292,12 @@ def test_probe_of_the_emulated_driver_names_the_plant(
 Edit = Callable[[str, Path], str]
 
 
-def _service_key(line: str) -> Edit:
-    return lambda text, tmp: _after(text, "[service]", line)
-
-
 def _telemetry_key(line: str) -> Edit:
     return lambda text, tmp: _after(text, "[telemetry]", line)
 
 
 def _replace(old: str, new: str) -> Edit:
-    return lambda text, tmp: _edit(text, old, new)
+    return lambda text, tmp: edit_once(text, old, new)
 
 
 def _afile(tmp: Path) -> Path:
@@ -399,46 +366,29 @@ VERDICTS: list[tuple[str, Edit, str | None]] = [
         ),
         "telemetry.auth.password_file",
     ),
-    (
-        "state_file-directory-missing",
-        lambda text, tmp: _after(text, "[service]", f'state_file = "{tmp}/nope/state.json"'),
-        "service.state_file",
-    ),
-    (
-        "state_file-is-a-directory",
-        lambda text, tmp: _after(text, "[service]", f'state_file = "{tmp}"'),
-        "service.state_file",
-    ),
-    (
-        "state_file-directory-takes-no-file",
-        _service_key('state_file = "/sys/chamber-state.json"'),
-        "service.state_file",
-    ),
-    (
-        "state_file-new",
-        lambda text, tmp: _after(text, "[service]", f'state_file = "{tmp}/state.json"'),
-        None,
-    ),
-    (
-        "log_dir-is-a-file",
-        lambda text, tmp: _after(text, "[service]", f'log_dir = "{_afile(tmp)}"'),
-        "service.log_dir",
-    ),
-    (
-        "log_dir-under-a-file",
-        lambda text, tmp: _after(text, "[service]", f'log_dir = "{_afile(tmp)}/logs"'),
-        "service.log_dir",
-    ),
-    (
-        "log_dir-takes-no-file",
-        _service_key('log_dir = "/sys/chamber-logs"'),
-        "service.log_dir",
-    ),
-    (
-        "log_dir-new",
-        lambda text, tmp: _after(text, "[service]", f'log_dir = "{tmp}/new/logs"'),
-        None,
-    ),
+]
+
+# [service] paths the start must be able to use: (key, case, the path for a test's
+# tmp_path, refused).
+SERVICE_PATHS: list[tuple[str, str, Callable[[Path], str], bool]] = [
+    ("state_file", "directory-missing", lambda tmp: f"{tmp}/nope/state.json", True),
+    ("state_file", "is-a-directory", lambda tmp: f"{tmp}", True),
+    ("state_file", "directory-takes-no-file", lambda tmp: "/sys/chamber-state.json", True),
+    ("state_file", "new", lambda tmp: f"{tmp}/state.json", False),
+    ("log_dir", "is-a-file", lambda tmp: f"{_afile(tmp)}", True),
+    ("log_dir", "under-a-file", lambda tmp: f"{_afile(tmp)}/logs", True),
+    ("log_dir", "takes-no-file", lambda tmp: "/sys/chamber-logs", True),
+    ("log_dir", "new", lambda tmp: f"{tmp}/new/logs", False),
+]
+
+
+def _service_path(key: str, where: Callable[[Path], str]) -> Edit:
+    return lambda text, tmp: _after(text, "[service]", f'{key} = "{where(tmp)}"')
+
+
+VERDICTS += [
+    (f"{key}-{case}", _service_path(key, where), f"service.{key}" if refused else None)
+    for key, case, where, refused in SERVICE_PATHS
 ]
 
 
@@ -453,17 +403,17 @@ def test_check_config_and_run_give_the_same_verdict(
     # The log directory: the file's own when it names one, else one the run would make.
     flag = [] if "\nlog_dir = " in text else ["--log-dir", str(tmp_path / "runlogs")]
 
-    checked, check_out, check_err = _cli(capsys, "check-config", str(cfg))
+    checked, check_out, check_err = run_main(capsys, "check-config", str(cfg))
     assert not (tmp_path / "new").exists()  # check-config creates nothing
-    ran, run_out, run_err = _cli(capsys, "run", str(cfg), *FAST, *flag)
+    ran, run_out, run_err = run_main(capsys, "run", str(cfg), *FAST, *flag)
     if key is None:
         assert (checked, ran) == (0, 0), run_err
         assert check_err == [] and check_out[0].startswith(f"{cfg}: ok")
         assert run_err[-1].endswith("; outputs safe")
         return
     assert (checked, ran) == (2, 2)
-    line = _one_error(check_err)
-    assert _one_error(run_err) == line and check_out == [] and run_out == []
+    line = one_error_line(check_err)
+    assert one_error_line(run_err) == line and check_out == [] and run_out == []
     assert key in line, line
     assert _leftovers(tmp_path / "runlogs") == []
     assert not (tmp_path / "state.json").exists()
@@ -501,14 +451,11 @@ def _counting_clock(step_s: float) -> Callable[[], float]:
 
 def _run(path: Path, duration: float, *, log_dir: Path | None = None) -> tuple[int, list[str]]:
     """service.run on a virtual clock, the fault clock counting reports; (rc, stderr)."""
-    args = argparse.Namespace(
-        speed=None, duration=duration, id=None, log_dir=None if log_dir is None else str(log_dir)
-    )
     err = io.StringIO()
     rc = service.run(
         load(path),
         str(path),
-        args,
+        run_args(duration, log_dir=log_dir),
         clock=VirtualClock(),
         out=io.StringIO(),
         err=err,
@@ -528,7 +475,7 @@ def _warnings(err: list[str], source: str) -> tuple[list[str], list[str], list[s
 @pytest.fixture
 def zenoh_blocker() -> Iterator[tuple[str, list[Any]]]:
     """A zenoh session already listening on a loopback port (multicast scouting off)."""
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = free_endpoint()
     session = zenoh_session.open_session(listen=[endpoint])
     held = [session]
     try:
@@ -590,29 +537,11 @@ def test_a_port_taken_for_the_whole_run_is_still_failing_at_the_end(
     assert err[-1].endswith("; still failing: telemetry.zenoh; outputs safe"), err[-1]
 
 
-class _FullDisk:
-    """An MCAP file whose writes number ``first`` .. ``last`` (counted over every file
-    of the run) fail as on a full disk: keyed to the writes, not to time, so the outcome
-    does not depend on how far the telemetry thread lags the loop."""
-
-    def __init__(self, path: Path, counter: Iterator[int], first: int, last: int) -> None:
-        self.fh = open(path, "xb", buffering=0)
-        self.counter, self.first, self.last = counter, first, last
-
-    def write(self, data: Any) -> int:
-        if self.first <= next(self.counter) <= self.last:
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        n: int = self.fh.write(data)
-        return n
-
-    def flush(self) -> None:
-        pass
-
-    def fileno(self) -> int:
-        return self.fh.fileno()
-
-    def close(self) -> None:
-        self.fh.close()
+def _full_disk(counter: Iterator[int], first: int, last: int) -> Callable[[Path], DiskFile]:
+    """MCAP files whose writes number ``first`` .. ``last`` (counted over every file of the
+    run) fail as on a full disk: keyed to the writes, not to time, so the outcome does not
+    depend on how far the telemetry thread lags the loop."""
+    return lambda path: DiskFile(path, lambda: first <= next(counter) <= last)
 
 
 def test_a_full_disk_under_the_mcap_log_is_warned_published_and_cleared(
@@ -622,7 +551,7 @@ def test_a_full_disk_under_the_mcap_log_is_warned_published_and_cleared(
 
     class FullDiskMcap(McapSink):
         def __init__(self, *args: Any, **kw: Any) -> None:
-            super().__init__(*args, **kw, open_file=lambda p: _FullDisk(p, counter, 10, 30))  # type: ignore[arg-type,return-value]
+            super().__init__(*args, **kw, open_file=_full_disk(counter, 10, 30))  # type: ignore[arg-type]
 
     statuses: list[dict[str, Any]] = []
     publish = ZenohSink._publish_status
@@ -631,7 +560,7 @@ def test_a_full_disk_under_the_mcap_log_is_warned_published_and_cleared(
         statuses.append(self._status())
         publish(self)
 
-    monkeypatch.setattr(service, "McapSink", FullDiskMcap)
+    monkeypatch.setattr(service_sinks, "McapSink", FullDiskMcap)
     monkeypatch.setattr(ZenohSink, "_publish_status", recorded)
     rc, err = _run(_write(tmp_path, _emulated(tmp_path)), 10.0, log_dir=tmp_path / "logs")
     assert rc == 0
@@ -662,7 +591,7 @@ def test_a_full_disk_under_the_csv_log_is_warned_shown_and_cleared(
         write(self, tick)
 
     monkeypatch.setattr(TickLog, "__call__", flaky)
-    text = _edit(_emulated(tmp_path), "[telemetry]\n", "[telemetry]\nmcap = false\n")
+    text = edit_once(_emulated(tmp_path), "[telemetry]\n", "[telemetry]\nmcap = false\n")
     rc, err = _run(_write(tmp_path, text), 10.0, log_dir=tmp_path / "logs")
     assert rc == 0
     first, repeats, cleared = _warnings(err, "service.log_dir")
@@ -693,14 +622,14 @@ def test_a_state_file_that_cannot_be_saved_is_warned_and_cleared(
         loop could otherwise be done before that thread first wakes)."""
 
         def __init__(self, **kw: Any) -> None:
-            inner = kw["on_tick"]
+            inner = kw["hooks"].on_tick
 
             def on_tick(tick: Tick) -> None:
                 if tick.k == 1:
                     assert tried.wait(5.0)
                 inner(tick)
 
-            kw["on_tick"] = on_tick
+            kw["hooks"] = dataclasses.replace(kw["hooks"], on_tick=on_tick)
             super().__init__(**kw)
 
     monkeypatch.setattr(StateStore, "save", flaky)
@@ -715,34 +644,7 @@ def test_a_state_file_that_cannot_be_saved_is_warned_and_cleared(
     assert len(cleared) == 1 and (tmp_path / "state.json").exists()
 
 
-# --------------------------------------------------------------------------- the registry
-
-
-def test_health_says_a_fault_once_repeats_it_at_most_once_a_period_and_clears_it() -> None:
-    said: list[str] = []
-    changes: list[list[dict[str, Any]]] = []
-    t = [0.0]
-    health = Health(
-        said.append,
-        effects={"a": "it costs"},
-        repeat_s=60.0,
-        clock=lambda: t[0],
-        on_change=changes.append,
-    )
-    for second in range(0, 200, 10):
-        t[0] = float(second)
-        health.set("a", "broken")
-    assert said == [
-        "warning: a: broken; it costs",
-        "warning: a: broken (for 60 s); it costs",
-        "warning: a: broken (for 2 min); it costs",
-        "warning: a: broken (for 3 min); it costs",
-    ]
-    assert health.sources() == ["a"] and len(changes) == 1
-    health.set("a", None)
-    health.set("a", None)  # nothing to clear any more: nothing said
-    assert said[-1] == "cleared: a works again (after 3 min)"
-    assert health.active() == [] and changes[-1] == []
+# --------------------------------------------------------------------------- the MCAP log
 
 
 def test_mcap_logs_the_faults_event_as_a_warning() -> None:

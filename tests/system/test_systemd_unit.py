@@ -23,11 +23,11 @@ from importlib import resources
 from pathlib import Path
 
 import pytest
-from support import ROOT
+from support import CHAMBER, DEPLOY, ROOT
 
 from chamber.cli.main import load_default
 
-UNIT = ROOT / "deploy" / "chamber.service"
+UNIT = DEPLOY / "chamber.service"
 INSTALLED = "/opt/chamber/.venv/bin/chamber"
 ANALYZE = shutil.which("systemd-analyze")
 TIMEOUT_S = 60.0
@@ -113,7 +113,7 @@ def test_watchdog_outlasts_two_ticks_of_the_chamber() -> None:
 
 def _verifiable_copy(tmp_path: Path, extra: str = "") -> Path:
     """The unit with its Exec*= binary pointed at one that exists here, nothing else."""
-    stand_in = Path(sys.executable).with_name("chamber")
+    stand_in = Path(CHAMBER)
     if not os.access(stand_in, os.X_OK):
         stand_in = Path(sys.executable)
     lines = UNIT.read_text(encoding="utf-8").splitlines(keepends=True)

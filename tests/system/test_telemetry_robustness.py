@@ -3,8 +3,6 @@ full, a sink that blocks, or nobody listening; and a simulated week runs in flat
 
 from __future__ import annotations
 
-import errno
-import socket
 import threading
 import time
 from pathlib import Path
@@ -12,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from support import DEPLOY
+from support.disk import DiskFile
+from support.net import taken_port
 from support.service_loop import composed_loop as _loop
 from support.service_loop import deploy_config as _cfg
 
@@ -20,7 +20,7 @@ from chamber.runtime.clock import ScaledClock, VirtualClock
 from chamber.runtime.loop import Tick
 from chamber.telemetry import records
 from chamber.telemetry.bus import Bus, Item
-from chamber.telemetry.mcap.sink import McapSink
+from chamber.telemetry.mcap.writer import McapSink
 from chamber.telemetry.zenoh.sink import ZenohSink
 
 META = records.Meta("robust", "min", 0.2, ("temperature",), ("heater",), ("°C",))
@@ -44,29 +44,6 @@ class Blocking:
 
     def close(self) -> None:
         self.release.set()
-
-
-class _Full:
-    """A file on a full disk."""
-
-    def write(self, data: bytes) -> int:
-        raise OSError(errno.ENOSPC, "No space left on device")
-
-    def flush(self) -> None:
-        pass
-
-    def fileno(self) -> int:
-        raise OSError(errno.EBADF, "no descriptor")
-
-    def close(self) -> None:
-        pass
-
-
-def _busy_port() -> tuple[socket.socket, int]:
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    s.listen(1)
-    return s, s.getsockname()[1]
 
 
 def _run_with(bus: Bus, ticks: int, period_s: float) -> list[Tick]:
@@ -94,18 +71,18 @@ def _run_with(bus: Bus, ticks: int, period_s: float) -> list[Tick]:
 def test_cadence_is_kept_whatever_the_sinks_do(tmp_path: Path) -> None:
     # zenoh down: its port is taken, so the sink cannot open; a full disk under the MCAP
     # log; a sink that hangs; and no subscriber anywhere.
-    sock, port = _busy_port()
     blocking = Blocking()
-    try:
-        zen = ZenohSink(META, listen=[f"tcp/127.0.0.1:{port}"])
-        mcap = McapSink(tmp_path, "robust", META, open_file=lambda p: _Full())  # type: ignore[arg-type,return-value]
-        bus = Bus([zen, mcap, blocking], maxsize=32)
-        t0 = time.monotonic()
-        ticks = _run_with(bus, 150, 0.02)
-        elapsed = time.monotonic() - t0
-    finally:
-        sock.close()
-        blocking.release.set()
+    full = lambda path: DiskFile(None, lambda: True)  # noqa: E731
+    with taken_port() as port:
+        try:
+            zen = ZenohSink(META, listen=[f"tcp/127.0.0.1:{port}"])
+            mcap = McapSink(tmp_path, "robust", META, open_file=full)  # type: ignore[arg-type]
+            bus = Bus([zen, mcap, blocking], maxsize=32)
+            t0 = time.monotonic()
+            ticks = _run_with(bus, 150, 0.02)
+            elapsed = time.monotonic() - t0
+        finally:
+            blocking.release.set()
     # A sink holding the loop up would skip hundreds of these 20 ms ticks (it hangs 5 s per
     # item); a machine busy with other work may cost one or two.
     assert ticks[-1].overruns <= 3 and len(ticks) + ticks[-1].overruns == 150

@@ -1,1 +1,3 @@
-"""Telemetry in MCAP files: the writer, the reader and the log tools."""
+"""Telemetry in MCAP files: ``codec`` (what a log holds and how records become its
+messages), ``writer`` (``McapSink``), ``reader`` (reading logs back, killed ones too) and
+``tools`` (``chamber log``)."""

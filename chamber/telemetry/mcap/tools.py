@@ -1,27 +1,27 @@
-"""`chamber log recover FILE [-o OUT]` and `chamber log info FILE`: MCAP logs after the fact.
+"""`chamber log recover FILE [-o OUT]` and `chamber log info FILE`: MCAP logs after the fact
+(docs/contract.md §4.9, §5.4).
 
 A log whose writer was killed (SIGKILL, power cut, full disk) has no summary and no
-footer, and may end in a record cut short. Readers that go by the summary refuse such a
-file (rerun without ``--recover``, mcap's SeekingReader), so
+footer, and may end in a record cut short; readers that go by the summary cannot use it.
 ``recover`` rewrites it:
 
-1. ``RecordScanner`` reads the file record by record from the magic on: a record whose
-   stated length runs past the end of the file, a chunk whose CRC or size does not check
-   out, or an invalid opcode ends the scan. Everything before that is complete — the
-   sink hands each message to the kernel as one chunk in one write, so at most the
-   message in flight is lost.
-2. The complete records are written to a new file with mcap's own Writer (chunked,
-   zstd when available, every index): the header as it was, each schema and channel
+1. ``RecordScanner`` (chamber.telemetry.mcap.reader) reads the file record by record from
+   the magic on and stops at the first record cut short, chunk that does not check out or
+   invalid opcode. Everything before is complete: the service's writer hands each message
+   to the kernel in one write, so at most the message in flight is lost.
+2. The complete records are written to a new file with mcap's own Writer (chunked, zstd
+   when it is installed, every index): the header as it was, each schema and channel
    (renumbered in order of appearance), every message with its times and sequence, the
    metadata and attachments, plus a ``chamber.recovery`` metadata record saying where
    the source was cut and why.
 3. The new file gets a summary and footer, is written beside its final name and renamed
-   into place (chamber.common.outputs: an existing file that is no MCAP file is not replaced
-   without ``--force``), so an interrupted recovery leaves nothing half-written. The
-   source is never modified.
+   into place (chamber.common.outputs: an existing file that is no MCAP file is not
+   replaced without ``--force``), so an interrupted recovery leaves nothing half-written.
+   The source is never modified.
 
 A clean file recovers to an equivalent clean file. A file that does not start with the
-MCAP magic is refused (exit 2, one line).
+MCAP magic is refused (exit 2, one line). ``info`` says whether a file is complete, which
+run it is from, and per topic its message count and its wall-time and plant-time range.
 """
 
 from __future__ import annotations
@@ -39,14 +39,8 @@ from mcap.writer import CompressionType, Writer
 
 from chamber.common import inputs, outputs
 from chamber.config import ConfigError
-from chamber.telemetry.mcap.sink import (
-    MAGIC,
-    RUN_METADATA,
-    TOPIC_EVENTS,
-    TOPIC_TELEMETRY,
-    NotMcapError,
-    RecordScanner,
-)
+from chamber.telemetry.mcap.codec import MAGIC, RUN_METADATA, TOPIC_EVENTS, TOPIC_TELEMETRY
+from chamber.telemetry.mcap.reader import NotMcapError, RecordScanner
 
 RECOVERY_METADATA = "chamber.recovery"
 _FOOTER_RECORD = 1 + 8 + 20  # opcode, length, summary start, summary offset start, crc
@@ -108,6 +102,83 @@ def _check_input(path: Path) -> None:
         raise LogError(f"{path}: not an MCAP file (it does not start with the MCAP magic)")
 
 
+def _output(src: Path, out: str | os.PathLike[str] | None, force: bool) -> Path:
+    """Where the recovered file goes, checked (chamber.common.outputs) before any work."""
+    try:
+        dst = outputs.target(
+            default_output(src) if out is None else Path(out),
+            "-o",
+            force=force,
+            own=outputs.starts_with(MAGIC),
+        )
+    except ConfigError as exc:
+        raise LogError(str(exc)) from None
+    if dst.exists() and dst.resolve() == src.resolve():
+        raise LogError(f"{dst}: the output must not be the file being recovered")
+    return dst
+
+
+class _Rewriter:
+    """Scanned records written again through mcap's Writer: schemas and channels renumbered
+    in order of appearance, the messages counted by topic."""
+
+    def __init__(self, writer: Writer) -> None:
+        self.writer = writer
+        self.started = False
+        self.topics: Counter[str] = Counter()
+        self._schema_ids: dict[int, int] = {}
+        self._channel_ids: dict[int, int] = {}
+        self._channel_topics: dict[int, str] = {}
+
+    def start(self, header: Header | None = None) -> None:
+        """The file's header, once: the source's own, or mcap's default without one."""
+        if self.started:
+            return
+        if header is None:
+            self.writer.start()
+        else:
+            self.writer.start(profile=header.profile, library=header.library)
+        self.started = True
+
+    def add(self, rec: object) -> None:
+        if isinstance(rec, Header):
+            self.start(rec)
+            return
+        self.start()
+        w = self.writer
+        if isinstance(rec, Schema):
+            if rec.id not in self._schema_ids:
+                self._schema_ids[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
+        elif isinstance(rec, Channel):
+            if rec.id not in self._channel_ids:
+                schema_id = self._schema_ids.get(rec.schema_id, 0)
+                self._channel_ids[rec.id] = w.register_channel(
+                    rec.topic, rec.message_encoding, schema_id, dict(rec.metadata)
+                )
+                self._channel_topics[rec.id] = rec.topic
+        elif isinstance(rec, Message):
+            new = self._channel_ids.get(rec.channel_id)
+            if new is None:  # a message before its channel: undecodable
+                return
+            w.add_message(new, rec.log_time, rec.data, rec.publish_time, rec.sequence)
+            self.topics[self._channel_topics[rec.channel_id]] += 1
+        elif isinstance(rec, Metadata):
+            w.add_metadata(rec.name, dict(rec.metadata))
+        elif isinstance(rec, Attachment):
+            w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
+
+
+def _recovery_note(src: Path, scanner: RecordScanner) -> dict[str, str]:
+    """The ``chamber.recovery`` metadata: the source, how much of it was kept, and why."""
+    return {
+        "source": src.name,
+        "source_bytes": str(scanner.size),
+        "valid_bytes": str(scanner.valid_bytes),
+        "problem": "" if scanner.complete else scanner.problem,
+        "recovered_at": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+    }
+
+
 def recover(
     path: str | os.PathLike[str],
     out: str | os.PathLike[str] | None = None,
@@ -121,84 +192,27 @@ def recover(
     """
     src = Path(path)
     _check_input(src)
-    try:
-        dst = outputs.target(
-            default_output(src) if out is None else Path(out),
-            "-o",
-            force=force,
-            own=outputs.starts_with(MAGIC),
-        )
-    except ConfigError as exc:
-        raise LogError(str(exc)) from None
-    if dst.exists() and dst.resolve() == src.resolve():
-        raise LogError(f"{dst}: the output must not be the file being recovered")
+    dst = _output(src, out, force)
     scanner = RecordScanner(src)
-    topics: Counter[str] = Counter()
     try:
         with outputs.atomic(dst, "wb") as fh:
-            writer = Writer(fh, compression=_compression())
-            started = False
-            schema_ids: dict[int, int] = {}
-            channel_ids: dict[int, int] = {}
-            channels: dict[int, Channel] = {}
+            rewrite = _Rewriter(Writer(fh, compression=_compression()))
             for rec in scanner:
-                if isinstance(rec, Header):
-                    if not started:
-                        writer.start(profile=rec.profile, library=rec.library)
-                        started = True
-                    continue
-                if not started:
-                    writer.start()
-                    started = True
-                if isinstance(rec, Schema):
-                    if rec.id not in schema_ids:
-                        schema_ids[rec.id] = writer.register_schema(
-                            rec.name, rec.encoding, rec.data
-                        )
-                elif isinstance(rec, Channel):
-                    if rec.id not in channel_ids:
-                        channel_ids[rec.id] = writer.register_channel(
-                            rec.topic,
-                            rec.message_encoding,
-                            schema_ids.get(rec.schema_id, 0),
-                            dict(rec.metadata),
-                        )
-                        channels[rec.id] = rec
-                elif isinstance(rec, Message):
-                    new = channel_ids.get(rec.channel_id)
-                    if new is None:  # a message before its channel: undecodable
-                        continue
-                    writer.add_message(new, rec.log_time, rec.data, rec.publish_time, rec.sequence)
-                    topics[channels[rec.channel_id].topic] += 1
-                elif isinstance(rec, Metadata):
-                    writer.add_metadata(rec.name, dict(rec.metadata))
-                elif isinstance(rec, Attachment):
-                    writer.add_attachment(
-                        rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data
-                    )
-            if not started:
-                writer.start()
-            writer.add_metadata(
-                RECOVERY_METADATA,
-                {
-                    "source": src.name,
-                    "source_bytes": str(scanner.size),
-                    "valid_bytes": str(scanner.valid_bytes),
-                    "problem": "" if scanner.complete else scanner.problem,
-                    "recovered_at": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
-                },
-            )
-            writer.finish()
+                rewrite.add(rec)
+            rewrite.start()
+            rewrite.writer.add_metadata(RECOVERY_METADATA, _recovery_note(src, scanner))
+            rewrite.writer.finish()
     except NotMcapError as exc:
         raise LogError(str(exc)) from None
     except OSError as exc:
         raise LogError(f"{exc.filename or dst}: {exc.strerror or exc}") from None
+    topics = dict(rewrite.topics)
     problem = "" if scanner.complete else scanner.problem
     return Recovered(
         src,
         dst,
         sum(topics.values()),
-        dict(topics),
+        topics,
         scanner.valid_bytes,
         scanner.size,
         problem,

@@ -71,7 +71,7 @@ from typing import Any, TextIO
 import zenoh
 
 from chamber.common import inputs
-from chamber.config import ConfigError
+from chamber.config import ConfigError, read_text
 from chamber.telemetry.zenoh import session as zenoh_session
 
 ROLES = ("service", "operator", "viewer")
@@ -151,6 +151,19 @@ def parse(text: str, source: str, base: Path | None = None) -> RouterConfig:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(source, "", f"not valid TOML: {exc}") from None
     _only(source, "", raw, ("listen", "dictionary_file", "users", "roles", "tls"))
+    listen = _listen(raw, source)
+    dictionary = None
+    if "dictionary_file" in raw:
+        dictionary = _path(base, raw["dictionary_file"], source, "dictionary_file")
+    users = _users(raw.get("users", {}), source, base)
+    if not users and dictionary is None:
+        raise ConfigError(source, "users", "no users: give [users] or dictionary_file")
+    roles = _roles(raw.get("roles", {}), source)
+    tls = None if "tls" not in raw else _tls_files(raw["tls"], source, base)
+    return RouterConfig(source, listen, users, dictionary, roles, tls)
+
+
+def _listen(raw: Mapping[str, Any], source: str) -> tuple[str, ...]:
     if "listen" not in raw:
         raise ConfigError(source, "listen", "missing required key")
     listen = _strings(source, "listen", raw["listen"])
@@ -160,14 +173,14 @@ def parse(text: str, source: str, base: Path | None = None) -> RouterConfig:
         zenoh_session.config_dict(mode="router", listen=listen)
     except zenoh_session.SessionError as exc:
         raise ConfigError(source, "listen", str(exc).removeprefix("listen: ")) from None
-    dictionary = None
-    if "dictionary_file" in raw:
-        dictionary = _path(base, raw["dictionary_file"], source, "dictionary_file")
+    return listen
 
-    users: dict[str, User] = {}
-    table = raw.get("users", {})
+
+def _users(table: Any, source: str, base: Path) -> dict[str, User]:
+    """[users]: each a password, or a file whose first line is the password."""
     if not isinstance(table, dict):
         raise ConfigError(source, "users", "must be a table of user = password entries")
+    users: dict[str, User] = {}
     for name, spec in table.items():
         key = f"users.{name}"
         _user_name(source, key, name)
@@ -188,56 +201,48 @@ def parse(text: str, source: str, base: Path | None = None) -> RouterConfig:
                 name,
                 password_file=_path(base, spec["password_file"], source, f"{key}.password_file"),
             )
-    if not users and dictionary is None:
-        raise ConfigError(source, "users", "no users: give [users] or dictionary_file")
+    return users
 
-    roles: dict[str, tuple[str, ...]] = {}
-    rtable = raw.get("roles", {})
-    if not isinstance(rtable, dict):
+
+def _roles(table: Any, source: str) -> dict[str, tuple[str, ...]]:
+    """[roles]: each role's user names (whether they exist is ``dictionary``'s check)."""
+    if not isinstance(table, dict):
         raise ConfigError(source, "roles", "must be a table of role = [users]")
-    for role, names in rtable.items():
+    roles: dict[str, tuple[str, ...]] = {}
+    for role, names in table.items():
         if role not in ROLES:
             raise ConfigError(source, f"roles.{role}", f"unknown role (use {', '.join(ROLES)})")
         roles[role] = _strings(source, f"roles.{role}", names)
         for name in roles[role]:
             _user_name(source, f"roles.{role}", name)
+    return roles
 
-    tls = None
-    if "tls" in raw:
-        t = raw["tls"]
-        if not isinstance(t, dict):
-            raise ConfigError(source, "tls", "must be a table")
-        _only(source, "tls.", t, ("certificate", "private_key", "root_ca_certificate", "mtls"))
-        for k in ("certificate", "private_key"):
-            if k not in t:
-                raise ConfigError(source, f"tls.{k}", "missing required key")
-        mtls = t.get("mtls", False)
-        if not isinstance(mtls, bool):
-            raise ConfigError(source, "tls.mtls", "must be true or false")
-        ca = t.get("root_ca_certificate")
-        if mtls and ca is None:
-            raise ConfigError(source, "tls.root_ca_certificate", "mtls needs the clients' CA")
-        tls = TlsFiles(
-            _path(base, t["certificate"], source, "tls.certificate"),
-            _path(base, t["private_key"], source, "tls.private_key"),
-            None if ca is None else _path(base, ca, source, "tls.root_ca_certificate"),
-            mtls,
-        )
-    return RouterConfig(source, listen, users, dictionary, roles, tls)
+
+def _tls_files(t: Any, source: str, base: Path) -> TlsFiles:
+    if not isinstance(t, dict):
+        raise ConfigError(source, "tls", "must be a table")
+    _only(source, "tls.", t, ("certificate", "private_key", "root_ca_certificate", "mtls"))
+    for k in ("certificate", "private_key"):
+        if k not in t:
+            raise ConfigError(source, f"tls.{k}", "missing required key")
+    mtls = t.get("mtls", False)
+    if not isinstance(mtls, bool):
+        raise ConfigError(source, "tls.mtls", "must be true or false")
+    ca = t.get("root_ca_certificate")
+    if mtls and ca is None:
+        raise ConfigError(source, "tls.root_ca_certificate", "mtls needs the clients' CA")
+    return TlsFiles(
+        _path(base, t["certificate"], source, "tls.certificate"),
+        _path(base, t["private_key"], source, "tls.private_key"),
+        None if ca is None else _path(base, ca, source, "tls.root_ca_certificate"),
+        mtls,
+    )
 
 
 def load(path: str | Path) -> RouterConfig:
+    """The router config file ``path`` (relative paths in it are relative to it)."""
     p = Path(path)
-    problem = inputs.problem(p)
-    if problem is not None:
-        raise ConfigError(str(p), "", problem)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(str(p), "", f"cannot read: {exc.strerror or exc}") from None
-    except UnicodeDecodeError:
-        raise ConfigError(str(p), "", "not UTF-8 text") from None
-    return parse(text, str(p), p.parent)
+    return parse(read_text(p), str(p), p.parent)
 
 
 def dictionary(cfg: RouterConfig) -> str:

@@ -13,36 +13,16 @@ Key expressions, for a chamber ``<id>``:
     chamber/<id>/alive            liveliness token, declared last and undeclared first
     chamber/<id>/cmd/<verb>       queryables: setpoint, mode, controller, program, reset-alarm
 
-Late joiners: a dashboard that starts after the service gets the config (and the status)
-with a plain ``session.get("chamber/<id>/config")``. A queryable was chosen over zenoh's
-AdvancedPublisher cache because it works with any zenoh client (no AdvancedSubscriber
-needed), is stable API (zenoh.ext's advanced publisher is marked unstable), and passes a
-router's access control with the ordinary ``query``/``reply`` messages, where the cache
-would need rules for its ``@adv/...`` liveliness and query keys as well.
+Late joiners get the config (and the status) with a plain get on its key, answered from
+the latest payload (docs/architecture.md §7). Every payload is UTF-8 JSON (encoding
+``application/json``) without NaN.
 
-Every payload is UTF-8 JSON (encoding ``application/json``) without NaN.
-
-Commands. The query's payload is the command's value, as JSON or as plain text:
-
-    setpoint      25  |  25 30  |  25, 30  |  [25.0]  |  [25, 30]  |  {"value": 25}
-                  |  {"value": [25, 30]}        finite numbers, one per channel
-    mode          run  |  monitor  |  safe  |  manual  |  manual 0.4  |  "run"
-                  |  {"mode": "manual", "u": [0.4]}  |  {"value": "manual 0.4"}
-    controller    robust  |  "robust"  |  {"name": "robust"}  |  {"value": "robust"}
-    program       start  |  start anneal  |  stop  |  pause  |  resume  |  skip
-                  |  {"action": "start", "name": "anneal"}  |  {"value": "start anneal"}
-    reset-alarm   (empty)  |  null  |  {}
-
-A payload that starts with ``{``, ``[`` or ``"`` must be valid JSON; anything else is
-read as JSON when it parses (``25``, ``null``) and as plain text otherwise. Rejected,
-without calling the command handler, and so changing nothing: payloads over
-``MAX_PAYLOAD`` bytes (4 KiB), text that is not UTF-8, bad JSON, NaN or infinite numbers
-(``NaN``, ``Infinity``, ``1e999``), wrong types (``true`` as a set-point, a list as a
-controller name), unknown keys in an object, unknown modes and program actions, names
-outside ``[A-Za-z0-9_.-]{1,64}`` and more than ``MAX_CHANNELS`` values. A valid payload is
-passed on normalised (setpoint: a list of floats; mode and program: the loop's text form,
-``"manual 0.4"``; controller: the name; reset-alarm: None) to
-``command_handler(verb, value)``, whose ``(ok, message)`` is the answer.
+Commands. A query's payload is the command's value, judged by the operator-command
+grammar (chamber.runtime.commands, which lists the forms). A refused payload never reaches
+the command handler and so changes nothing; a valid one is handed on in its canonical
+form (setpoint: a list of floats; mode and program: text such as ``"manual 0.4"``;
+controller: the name; reset-alarm: None) to ``command_handler(verb, value)``, whose
+``(ok, message)`` is the answer.
 
 Replies: the payload is always ``records.reply(verb, ok, message)``. An accepted command
 is answered with ``query.reply`` on the command's key; every refusal (a rejected payload
@@ -57,14 +37,15 @@ zenoh's own threads and never block them: config and status are answered from by
 kept ready, commands are queued (at most ``COMMAND_QUEUE``; more are answered "busy")
 for one daemon worker thread, which validates the payload and calls
 ``command_handler`` (Loop.command, which takes the loop's lock) one command at a time;
-every exception there becomes an error reply. When the session cannot be opened (the port is in
-use, a router refuses the credentials), ``open`` records the reason in ``error`` and
+every exception there becomes an error reply. When the session cannot be opened (the port
+is in use, a router refuses the credentials), ``open`` records the reason in ``error`` and
 raises, so the bus counts it; ``write`` then publishes nothing, and tries to open the
 session again at most every ``reopen_after_s`` (wall time) until it opens, while the
 service runs on without zenoh. ``fault`` (read by the telemetry bus, which reports it to
-chamber.runtime.health) names the problem while it lasts: the session is not open, the status
-heartbeat failed, or replies to queries failed within the last ``CALLBACK_FAULT_S``.
-The status payload carries the service's ``faults`` list (empty when all is well).
+chamber.runtime.health) names the problem while it lasts: the session is not open, the
+status heartbeat failed, or replies to queries failed within the last
+``CALLBACK_FAULT_S``. The status payload carries the service's ``faults`` list (empty
+when all is well).
 """
 
 from __future__ import annotations
@@ -72,7 +53,6 @@ from __future__ import annotations
 import json
 import math
 import queue
-import re
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -83,24 +63,16 @@ import zenoh
 
 from chamber.common.jsonready import jsonready
 from chamber.config import TelemetrySection
+from chamber.runtime import commands
 from chamber.telemetry import records
 from chamber.telemetry.bus import Item
 from chamber.telemetry.zenoh import session as zenoh_session
 from chamber.telemetry.zenoh.session import UsrPwd
 
-VERBS = ("setpoint", "mode", "controller", "program", "reset-alarm")
-MAX_PAYLOAD = 4096  # bytes
-MAX_CHANNELS = 64
-MODES = ("run", "manual", "monitor", "safe")
-PROGRAM_ACTIONS = ("start", "stop", "pause", "resume", "skip")
 JSON = "application/json"
 COMMAND_QUEUE = 16  # commands waiting for the loop; more are answered "busy"
 REOPEN_AFTER_S = 10.0  # wall seconds between attempts to open a session that failed
 CALLBACK_FAULT_S = 60.0  # a failed reply to a query is a fault for this long
-
-_NAME = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
-_NUMBER = re.compile(r"^[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?$")
-_SEP = re.compile(r"[\s,]+")
 
 CommandHandler = Callable[[str, Any], tuple[bool, str]]
 
@@ -115,212 +87,14 @@ class PasswordFileAuth(Protocol):
     def password_file(self) -> str: ...
 
 
-class PayloadError(ValueError):
-    """A command payload that is refused before it reaches the loop."""
-
-
-# ---------------------------------------------------------------------- command payloads
-
-
-def _reject_constant(name: str) -> Any:
-    raise PayloadError(f"{name} is not a number")
-
-
-def _finite_float(text: str) -> float:
-    x = float(text)
-    if not math.isfinite(x):
-        raise PayloadError(f"{text} is not a finite number")
-    return x
-
-
-def decode(raw: bytes) -> Any:
-    """The payload's value: parsed JSON, plain text (str), or None when empty."""
-    if len(raw) > MAX_PAYLOAD:
-        raise PayloadError(f"payload of {len(raw)} bytes is over the {MAX_PAYLOAD}-byte limit")
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError:
-        raise PayloadError("payload is not UTF-8 text") from None
-    text = text.strip()
-    if not text:
-        return None
-    try:
-        return json.loads(text, parse_constant=_reject_constant, parse_float=_finite_float)
-    except PayloadError as exc:
-        if text[0] in '{["':
-            raise PayloadError(f"bad JSON: {exc}") from None
-    except (ValueError, RecursionError) as exc:
-        if text[0] in '{["':
-            why = exc.msg if isinstance(exc, json.JSONDecodeError) else "nested too deeply"
-            raise PayloadError(f"bad JSON: {why}") from None
-    return text
-
-
-def _number(x: Any, what: str) -> float:
-    if isinstance(x, bool) or not isinstance(x, int | float | str):
-        raise PayloadError(f"{what}: {_show(x)} is not a number")
-    if isinstance(x, str):
-        if not _NUMBER.match(x):
-            raise PayloadError(f"{what}: {_show(x)} is not a number")
-    try:
-        value = float(x)
-    except OverflowError:
-        raise PayloadError(f"{what}: {_show(x)} is out of range") from None
-    if not math.isfinite(value):
-        raise PayloadError(f"{what}: {_show(x)} is not a finite number")
-    return value
-
-
-def _numbers(x: Any, what: str) -> list[float]:
-    if isinstance(x, str):
-        items: list[Any] = [t for t in _SEP.split(x.strip()) if t]
-    elif isinstance(x, list):
-        items = x
-    else:
-        items = [x]
-    if not items:
-        raise PayloadError(f"{what} needs at least one number")
-    if len(items) > MAX_CHANNELS:
-        raise PayloadError(f"{what}: {len(items)} values, at most {MAX_CHANNELS}")
-    return [_number(v, what) for v in items]
-
-
-def _show(x: Any) -> str:
-    text = repr(x)
-    return text if len(text) <= 40 else text[:37] + "..."
-
-
-def _fields(value: Mapping[str, Any], verb: str, allowed: Sequence[str]) -> None:
-    extra = sorted(str(k) for k in value if k not in allowed)
-    if extra:
-        raise PayloadError(f"unknown key {extra[0]!r} (use {', '.join(allowed)})")
-    if not value:
-        raise PayloadError(f"an empty object (use {', '.join(allowed)})")
-
-
-def _text(x: Any, what: str) -> str:
-    if not isinstance(x, str):
-        raise PayloadError(f"{what} must be text, got {_show(x)}")
-    return x
-
-
-def _name(x: Any, what: str) -> str:
-    name = _text(x, what).strip()
-    if not _NAME.match(name):
-        raise PayloadError(f"{what} {_show(name)}: use 1 to 64 of A-Z a-z 0-9 _ . -")
-    return name
-
-
-def _setpoint(value: Any) -> list[float]:
-    if isinstance(value, dict):
-        _fields(value, "setpoint", ("value",))
-        value = value["value"]
-    if value is None:
-        raise PayloadError("setpoint needs a value, e.g. 25 or [25, 30]")
-    if isinstance(value, list) and any(isinstance(v, str) for v in value):
-        raise PayloadError("setpoint: a JSON list holds numbers, not text")
-    return _numbers(value, "setpoint")
-
-
-def _mode(value: Any) -> str:
-    u: list[float] = []
-    if isinstance(value, dict):
-        if "value" in value:
-            _fields(value, "mode", ("value",))
-            value = value["value"]
-        else:
-            _fields(value, "mode", ("mode", "u"))
-            if "u" in value:
-                u = _numbers(value["u"], "manual duty")
-            value = value.get("mode")
-    if value is None:
-        raise PayloadError(f"mode needs one of {', '.join(MODES)}")
-    parts = _text(value, "mode").split()
-    if not parts:
-        raise PayloadError(f"mode needs one of {', '.join(MODES)}")
-    name, args = parts[0].lower(), parts[1:]
-    if name not in MODES:
-        raise PayloadError(f"unknown mode {_show(parts[0])} (use {', '.join(MODES)})")
-    if args:
-        if u:
-            raise PayloadError("give the manual duty once: in the text or as u")
-        u = _numbers(args, "manual duty")
-    if u and name != "manual":
-        raise PayloadError(f"mode {name} takes no duty (only manual does)")
-    if len(u) > MAX_CHANNELS:
-        raise PayloadError(f"manual duty: {len(u)} values, at most {MAX_CHANNELS}")
-    return " ".join([name, *(repr(x) for x in u)])
-
-
-def _controller(value: Any) -> str:
-    if isinstance(value, dict):
-        key = "name" if "name" in value else "value"
-        _fields(value, "controller", (key,))
-        value = value[key]
-    if value is None:
-        raise PayloadError("controller needs a name")
-    return _name(value, "controller")
-
-
-def _program(value: Any) -> str:
-    if isinstance(value, dict):
-        if "value" in value:
-            _fields(value, "program", ("value",))
-            value = value["value"]
-        else:
-            _fields(value, "program", ("action", "name"))
-            action = _text(value.get("action"), "program action")
-            name = value.get("name")
-            value = action if name is None else f"{action} {_name(name, 'program')}"
-    if value is None:
-        raise PayloadError(f"program needs one of {', '.join(PROGRAM_ACTIONS)}")
-    parts = _text(value, "program").split()
-    if not parts:
-        raise PayloadError(f"program needs one of {', '.join(PROGRAM_ACTIONS)}")
-    action, args = parts[0].lower(), parts[1:]
-    if action not in PROGRAM_ACTIONS:
-        known = ", ".join(PROGRAM_ACTIONS)
-        raise PayloadError(f"unknown program action {_show(parts[0])} (use {known})")
-    if action != "start" and args:
-        raise PayloadError(f"program {action} takes no name")
-    if len(args) > 1:
-        raise PayloadError("program start takes one name")
-    return " ".join([action, *(_name(a, "program") for a in args)])
-
-
-def _reset_alarm(value: Any) -> None:
-    if value is None or value == {} or value == "":
-        return None
-    raise PayloadError(f"reset-alarm takes no value, got {_show(value)}")
-
-
-_NORMALISE: dict[str, Callable[[Any], Any]] = {
-    "setpoint": _setpoint,
-    "mode": _mode,
-    "controller": _controller,
-    "program": _program,
-    "reset-alarm": _reset_alarm,
-}
-
-
-def parse_command(verb: str, raw: bytes | str) -> Any:
-    """The value to hand to ``command_handler(verb, value)``; PayloadError if refused."""
-    normalise = _NORMALISE.get(verb)
-    if normalise is None:
-        raise PayloadError(f"unknown command {verb!r} (known: {', '.join(VERBS)})")
-    data = raw.encode("utf-8", "surrogatepass") if isinstance(raw, str) else bytes(raw)
-    return normalise(decode(data))
-
-
 def answer(verb: str, raw: bytes, handler: CommandHandler) -> tuple[bool, str]:
     """Validate ``raw`` and, when valid, run the handler: the (ok, message) to reply."""
     try:
-        value = parse_command(verb, raw)
-    except PayloadError as exc:
-        message = str(exc)
-        return False, message if message.startswith(verb) else f"{verb}: {message}"
+        command = commands.parse_payload(verb, raw)
+    except commands.CommandError as exc:
+        return False, commands.refusal(verb, exc)
     try:
-        ok, message = handler(verb, value)
+        ok, message = handler(verb, command.value)
     except Exception as exc:  # a fault in the handler is a refusal, never a crash
         return False, f"{verb}: failed: {type(exc).__name__}: {exc}"
     return bool(ok), str(message)
@@ -330,8 +104,8 @@ def answer(verb: str, raw: bytes, handler: CommandHandler) -> tuple[bool, str]:
 
 
 def _dumps(obj: Mapping[str, Any]) -> bytes:
-    # The payloads are JSON-ready already (records.py maps NaN to null); the cleaning pass,
-    # two thirds of the cost, is for the odd value that is not.
+    # The payloads are JSON-ready already (records.py maps NaN to null); the cleaning pass
+    # is only for the odd value that is not.
     try:
         return json.dumps(obj, allow_nan=False).encode("utf-8")
     except (TypeError, ValueError):
@@ -483,7 +257,7 @@ class ZenohSink:
                 daemon=True,
             )
             self._worker.start()
-            for verb in VERBS:
+            for verb in commands.VERBS:
                 key = self.key(f"cmd/{verb}")
                 self._queryables.append(
                     session.declare_queryable(key, _direct(self._on_command(verb)))
@@ -726,14 +500,8 @@ def _drop(query: zenoh.Query) -> None:
 
 __all__ = [
     "COMMAND_QUEUE",
-    "MAX_CHANNELS",
-    "MAX_PAYLOAD",
-    "VERBS",
     "CommandHandler",
     "PasswordFileAuth",
-    "PayloadError",
     "ZenohSink",
     "answer",
-    "decode",
-    "parse_command",
 ]

@@ -24,15 +24,17 @@ from typing import Any
 import pytest
 from rerun.chunk import RrdReader
 
+from chamber import ui as dashboard
 from chamber.cli import crash
+from chamber.cli import log as cli_log
 from chamber.cli import main as cli
 from chamber.common import ids
 from chamber.runtime.loop import Loop
 from chamber.telemetry import records
 from chamber.telemetry.bus import Item
-from chamber.telemetry.mcap.sink import MAGIC, McapSink
+from chamber.telemetry.mcap.codec import MAGIC
+from chamber.telemetry.mcap.writer import McapSink
 from chamber.telemetry.zenoh import session as zenoh_session
-from chamber.ui import dashboard
 from drivers.emulated import EmulatedDriver
 
 UNRELATED = b"time,value\n0,1\n"  # somebody's file that happens to sit where we write
@@ -597,7 +599,7 @@ def _recurse(args: Any) -> int:
 
 def _crashing(monkeypatch: pytest.MonkeyPatch, func: Callable[[Any], int]) -> None:
     # parser() looks the command functions up when main() builds it.
-    monkeypatch.setattr(cli, "cmd_log_info", func)
+    monkeypatch.setattr(cli_log, "cmd_log_info", func)
 
 
 LINE = re.compile(

@@ -11,6 +11,7 @@ import io
 import math
 from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -20,8 +21,8 @@ from chamber.compose import app
 from chamber.compose import drivers as hardware
 from chamber.compose import simulation as simulate
 from chamber.config import ConfigError, LoopConfig, parse
-from chamber.runtime.clock import ScaledClock, VirtualClock
-from chamber.runtime.loop import Loop, State, Tick
+from chamber.runtime.clock import ScaledClock, StopSignal, VirtualClock
+from chamber.runtime.loop import Controllers, Hooks, Loop, Plant, SetpointSources, State, Tick
 from chamber.runtime.ticklog import TickLog, columns
 from chamber.service import run as service
 from chamber.service.console import TickPrinter, describe_model, poly_s
@@ -69,28 +70,38 @@ def _demo(noise: bool = False) -> LoopConfig:
 
 
 def _loop(
-    cfg: LoopConfig, clock: VirtualClock | None = None, **kw: object
+    cfg: LoopConfig,
+    clock: VirtualClock | None = None,
+    *,
+    controller: Any = None,
+    driver: Driver | None = None,
+    truth: bool = True,
+    on_tick: Callable[[Tick], None] | None = None,
+    stop: StopSignal | None = None,
 ) -> tuple[Loop, EmulatedDriver, list[Tick]]:
     built = app.build(cfg, "<test>")
     sc = app.build_scenario(cfg, built, "<test>")
-    driver = hardware.make_driver(cfg, built, app.build_service(cfg, built, "<test>"), sc, "<test>")
-    assert isinstance(driver, EmulatedDriver)
+    emulated = hardware.make_driver(
+        cfg, built, app.build_service(cfg, built, "<test>"), sc, "<test>"
+    )
+    assert isinstance(emulated, EmulatedDriver)
     ticks: list[Tick] = []
-    args: dict[str, object] = {
-        "driver": driver,
-        "controller": built.controller,
-        "clock": clock or VirtualClock(),
-        "ts": cfg.sample_time,
-        "seconds_per_unit": cfg.seconds_per_unit,
-        "u_min": built.u_min,
-        "u_max": built.u_max,
-        "u_safe": driver.u_safe,
-        "setpoint": sc.setpoint.at,
-        "on_tick": ticks.append,
-        "truth": driver.true_output,
-    }
-    args.update(kw)
-    return Loop(**args), driver, ticks  # type: ignore[arg-type]
+    loop = Loop(
+        plant=Plant(
+            driver=emulated if driver is None else driver,
+            ts=cfg.sample_time,
+            u_min=built.u_min,
+            u_max=built.u_max,
+            u_safe=emulated.u_safe,
+            seconds_per_unit=cfg.seconds_per_unit,
+            truth=emulated.true_output if truth else None,
+        ),
+        controllers=Controllers(built.controller if controller is None else controller),
+        clock=clock or VirtualClock(),
+        setpoints=SetpointSources(sc.setpoint.at),
+        hooks=Hooks(on_tick=ticks.append if on_tick is None else on_tick, stop=stop),
+    )
+    return loop, emulated, ticks
 
 
 def _simulate(cfg: LoopConfig) -> simulate.SimResult:
@@ -403,7 +414,7 @@ def _spy_loop(
     built = app.build(cfg, "<test>")
     inner = EmulatedDriver(app.make_plant(built), Actuators([physical[0]], [physical[1]]))
     spy = _SpyDriver(inner, bad_read_at)
-    loop, _, ticks = _loop(cfg, driver=spy, controller=controller, truth=None)
+    loop, _, ticks = _loop(cfg, driver=spy, controller=controller, truth=False)
     return loop, spy, ticks
 
 

@@ -1,14 +1,14 @@
-"""The MCAP log (chamber.telemetry.mcap.sink) and `chamber log`: round trip, rotation,
-Foxglove's and rerun's view of the file, a full disk, and a writer killed with SIGKILL.
+"""The MCAP log (chamber.telemetry.mcap: codec, writer, reader) and `chamber log`: round
+trip, rotation, Foxglove's and rerun's view of the file, a full disk, and a writer killed
+with SIGKILL.
 
 Runs are composed as `chamber run` composes them (deploy/*.toml, the emulated driver) on
-a VirtualClock, except the two SIGKILL tests, which kill a real process on the wall clock
-(bounded, marked realtime).
+a VirtualClock (support.telemetry_run), except the two SIGKILL tests, which kill a real
+process on the wall clock (bounded, marked realtime).
 """
 
 from __future__ import annotations
 
-import errno
 import json
 import os
 import re
@@ -26,32 +26,24 @@ import pytest
 from google.protobuf import descriptor_pb2
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
-from support import ROOT
+from support import DEPLOY, ROOT
+from support.disk import DiskFile
 from support.proc_lines import ProcLines
+from support.telemetry_run import chamber_meta, record
 
 from chamber.cli import main as cli
-from chamber.compose import app
-from chamber.compose import drivers as hardware
+from chamber.common.jsonready import jsonready
 from chamber.config import LoopConfig, load
-from chamber.runtime.clock import VirtualClock
 from chamber.runtime.loop import Loop, Tick
-from chamber.runtime.safety import Safety
-from chamber.service import run as service
 from chamber.telemetry import records
 from chamber.telemetry.bus import Bus, Item
 from chamber.telemetry.mcap import tools as logtools
+from chamber.telemetry.mcap.codec import TOPIC_CONFIG, TOPIC_EVENTS, TOPIC_TELEMETRY
 from chamber.telemetry.mcap.proto import Tick as TickMsg
 from chamber.telemetry.mcap.proto import file_descriptor_proto
-from chamber.telemetry.mcap.sink import (
-    TOPIC_CONFIG,
-    TOPIC_EVENTS,
-    TOPIC_TELEMETRY,
-    McapSink,
-    iter_records,
-    json_ready,
-)
+from chamber.telemetry.mcap.reader import iter_records
+from chamber.telemetry.mcap.writer import McapSink
 
-DEPLOY = ROOT / "deploy"
 BIN = Path(sys.executable).parent
 CHAMBER = str(BIN / "chamber")
 RERUN = str(BIN / "rerun") if (BIN / "rerun").exists() else shutil.which("rerun")
@@ -59,19 +51,6 @@ TIMEOUT_S = 30.0
 
 
 # --------------------------------------------------------------------------- composition
-
-
-def _meta(cfg: LoopConfig) -> records.Meta:
-    src = "<test>"
-    parts = app.build_service(cfg, app.build(cfg, src), src)
-    return records.Meta(
-        cfg.service.id,
-        cfg.time_unit,
-        cfg.sample_time,
-        tuple(parts.channel_names),
-        tuple(parts.actuator_names),
-        tuple(c.unit for c in cfg.channels),
-    )
 
 
 def _config_payload(cfg: LoopConfig, meta: records.Meta) -> dict[str, Any]:
@@ -85,50 +64,17 @@ def _run(
     actions: dict[int, Callable[[Loop], Any]] | None = None,
 ) -> list[Tick]:
     """The loop `chamber run` composes, on virtual time, handing every tick and event over."""
-    src = "<test>"
-    built = app.build(cfg, src)
-    scenario = app.build_scenario(cfg, built, src)
-    parts = app.build_service(cfg, built, src)
-    driver = hardware.make_driver(cfg, built, parts, scenario, src)
-    ticks: list[Tick] = []
-    holder: list[Loop] = []
+    return record(cfg, duration, actions, on_item=submit).ticks
 
-    def on_tick(tick: Tick) -> None:
-        ticks.append(tick)
-        submit(Item("tick", tick))
-        if actions and tick.k in actions:
-            actions[tick.k](holder[0])
 
-    def on_event(kind: str, data: Any) -> None:
-        submit(Item("event", data={"kind": kind, "data": dict(data)}))
-
-    r0 = np.asarray(scenario.setpoint.at(0.0), dtype=float)
-    loop = Loop(
-        driver=driver,
-        controller=built.controller,
-        clock=VirtualClock(),
-        ts=cfg.sample_time,
-        seconds_per_unit=cfg.seconds_per_unit,
-        u_min=built.u_min,
-        u_max=built.u_max,
-        u_safe=parts.u_safe,
-        setpoint=scenario.setpoint.at,
-        on_tick=on_tick,
-        on_event=on_event,
-        truth=getattr(driver, "true_output", None),
-        controllers=parts.controllers,
-        safety=Safety(parts.safety, built.model.n_outputs),
-        rate_limit=service.rate_limit(cfg, r0, src),
-        programs=service.build_programs(cfg, built.model.n_outputs, src),
-    )
-    holder.append(loop)
-    loop.run(duration)
-    return ticks
+def _cmd(*argv: str) -> subprocess.CompletedProcess[str]:
+    """A command run to its end, its output captured as text."""
+    return subprocess.run(list(argv), capture_output=True, text=True, timeout=TIMEOUT_S)
 
 
 def _expected(tick: Tick, meta: records.Meta) -> dict[str, Any]:
     """What a JSON subscriber receives for this tick, less the wall time."""
-    out: dict[str, Any] = json.loads(json.dumps(json_ready(records.telemetry(tick, meta))))
+    out: dict[str, Any] = json.loads(json.dumps(jsonready(records.telemetry(tick, meta))))
     del out["wall_time"]
     return out
 
@@ -154,7 +100,7 @@ def _mcaps(directory: Path) -> list[Path]:
 @pytest.mark.parametrize("name", ["emulated.toml", "emulated-mimo.toml"])
 def test_a_run_reads_back_tick_for_tick(tmp_path: Path, name: str) -> None:
     cfg = load(DEPLOY / name)
-    meta = _meta(cfg)
+    meta = chamber_meta(cfg)
     sink = McapSink(tmp_path, cfg.service.id, meta, config_payload=_config_payload(cfg, meta))
     sink.open()
     actions: dict[int, Callable[[Loop], Any]] = {}
@@ -181,7 +127,7 @@ def test_a_run_reads_back_tick_for_tick(tmp_path: Path, name: str) -> None:
     alarm = next(e for e in events if e["kind"] == "alarm")
     assert alarm["data"]["code"] == "operator_safe" and alarm["id"] == cfg.service.id
     (config,) = _of(records.CONFIG_SCHEMA, recs)
-    assert config == json_ready(_config_payload(cfg, meta))
+    assert config == jsonready(_config_payload(cfg, meta))
     assert recs[0] == config  # the head of the file
 
     # The same file through mcap's own indexed reader: wall_time is the log time,
@@ -204,7 +150,7 @@ def test_a_run_reads_back_tick_for_tick(tmp_path: Path, name: str) -> None:
 
 def test_the_schema_is_what_foxglove_decodes(tmp_path: Path) -> None:
     cfg = load(DEPLOY / "emulated.toml")
-    meta = _meta(cfg)
+    meta = chamber_meta(cfg)
     sink = McapSink(tmp_path, cfg.service.id, meta, config_payload=_config_payload(cfg, meta))
     sink.open()
     ticks = _run(cfg, 10.0, sink.write, {5: lambda lp: lp.command("mode", "safe")})
@@ -292,7 +238,7 @@ def test_tick_proto_matches_the_runtime_descriptor() -> None:
 
 def test_rotation_by_size_gives_files_valid_on_their_own(tmp_path: Path) -> None:
     cfg = load(DEPLOY / "emulated.toml")
-    meta = _meta(cfg)
+    meta = chamber_meta(cfg)
     sink = McapSink(
         tmp_path,
         cfg.service.id,
@@ -325,7 +271,7 @@ def test_rotation_by_size_gives_files_valid_on_their_own(tmp_path: Path) -> None
 
 def test_rotation_by_plant_time_and_a_new_config(tmp_path: Path) -> None:
     cfg = load(DEPLOY / "emulated.toml")  # Ts = 0.2 min
-    meta = _meta(cfg)
+    meta = chamber_meta(cfg)
     first = _config_payload(cfg, meta)
     second = records.config(meta, {"controller": "robust", "source": "test"})
     every_10_min = 10 * 60.0
@@ -364,7 +310,7 @@ def test_rerun_accepts_and_converts_the_log(tmp_path: Path) -> None:
     from rerun.chunk import DeriveLens, McapReader, RrdReader, Selector
 
     cfg = load(DEPLOY / "emulated-mimo.toml")
-    meta = _meta(cfg)
+    meta = chamber_meta(cfg)
     sink = McapSink(
         tmp_path / "logs", cfg.service.id, meta, config_payload=_config_payload(cfg, meta)
     )
@@ -373,19 +319,12 @@ def test_rerun_accepts_and_converts_the_log(tmp_path: Path) -> None:
     sink.close()
     path = sink.files[0]
     assert RERUN is not None
-    info = subprocess.run(
-        [RERUN, "mcap", "info", str(path)], capture_output=True, text=True, timeout=TIMEOUT_S
-    )
+    info = _cmd(RERUN, "mcap", "info", str(path))
     assert info.returncode == 0, info.stderr
     assert re.search(rf"/telemetry\s+{len(ticks)}\s", info.stdout), info.stdout
     assert re.search(r"Summary\s+embedded", info.stdout), info.stdout
     rrd = tmp_path / "run.rrd"
-    conv = subprocess.run(
-        [RERUN, "mcap", "convert", str(path), "-o", str(rrd)],
-        capture_output=True,
-        text=True,
-        timeout=TIMEOUT_S,
-    )
+    conv = _cmd(RERUN, "mcap", "convert", str(path), "-o", str(rrd))
     assert conv.returncode == 0, conv.stderr
 
     # The .rrd read back: one chamber.Tick struct per tick on /telemetry, the alarm as a
@@ -423,8 +362,7 @@ def test_rerun_accepts_and_converts_the_log(tmp_path: Path) -> None:
 
     def rerun_info(*args: str) -> subprocess.CompletedProcess[str]:
         assert RERUN is not None
-        cmd = [RERUN, "mcap", "info", *args]
-        return subprocess.run(cmd, capture_output=True, text=True, timeout=TIMEOUT_S)
+        return _cmd(RERUN, "mcap", "info", *args)
 
     assert rerun_info(str(killed)).returncode != 0
     rebuilt = rerun_info("--recover", str(killed))
@@ -438,30 +376,6 @@ def test_rerun_accepts_and_converts_the_log(tmp_path: Path) -> None:
 
 
 # --------------------------------------------------------------------------- disk full
-
-
-class _FlakyFile:
-    """A file that, while ``full`` is set, writes part of what it is given and fails."""
-
-    def __init__(self, path: Path, state: dict[str, bool]) -> None:
-        self.fh = open(path, "xb", buffering=0)
-        self.state = state
-
-    def write(self, data: Any) -> int:
-        if self.state["full"]:
-            self.fh.write(bytes(data)[: len(data) // 3])
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        n: int = self.fh.write(data)
-        return n
-
-    def flush(self) -> None:
-        pass
-
-    def fileno(self) -> int:
-        return self.fh.fileno()
-
-    def close(self) -> None:
-        self.fh.close()
 
 
 class _Counter:
@@ -482,14 +396,14 @@ class _Counter:
 
 def test_a_full_disk_is_counted_and_logging_resumes(tmp_path: Path) -> None:
     cfg = load(DEPLOY / "emulated.toml")
-    meta = _meta(cfg)
+    meta = chamber_meta(cfg)
     state = {"full": False}
     sink = McapSink(
         tmp_path,
         cfg.service.id,
         meta,
         config_payload=_config_payload(cfg, meta),
-        open_file=lambda p: _FlakyFile(p, state),
+        open_file=lambda p: DiskFile(p, lambda: state["full"], partial=True),
     )
     counter = _Counter()
     bus = Bus([sink, counter])
@@ -549,7 +463,7 @@ def _truncated_copies(path: Path, tmp: Path) -> list[Path]:
 
 def test_recover_keeps_every_complete_record(tmp_path: Path, capsys: Any) -> None:
     cfg = load(DEPLOY / "emulated.toml")
-    meta = _meta(cfg)
+    meta = chamber_meta(cfg)
     sink = McapSink(
         tmp_path / "logs", cfg.service.id, meta, config_payload=_config_payload(cfg, meta)
     )
@@ -589,7 +503,7 @@ def test_recover_refuses_what_is_not_mcap(tmp_path: Path, capsys: Any) -> None:
 
 def test_log_info_tells_a_closed_file_from_a_killed_one(tmp_path: Path, capsys: Any) -> None:
     cfg = load(DEPLOY / "emulated.toml")
-    meta = _meta(cfg)
+    meta = chamber_meta(cfg)
     sink = McapSink(tmp_path, cfg.service.id, meta, config_payload=_config_payload(cfg, meta))
     sink.open()
     _run(cfg, 4.0, sink.write)
@@ -605,7 +519,7 @@ def test_log_info_tells_a_closed_file_from_a_killed_one(tmp_path: Path, capsys: 
 
 def test_write_is_cheap(tmp_path: Path) -> None:
     cfg = load(DEPLOY / "emulated.toml")
-    meta = _meta(cfg)
+    meta = chamber_meta(cfg)
     items: list[Item] = []
     _run(cfg, 100.0, items.append)
     sink = McapSink(tmp_path, cfg.service.id, meta, config_payload=_config_payload(cfg, meta))
@@ -625,25 +539,23 @@ def test_write_is_cheap(tmp_path: Path) -> None:
 # last sink prints k once the MCAP sink has written the tick, as a console sink would.
 CHILD = r"""
 import sys
-from chamber.compose import app, drivers as hardware
-from chamber.service import run as service
-from chamber.runtime.clock import ScaledClock
 from chamber.config import load
-from chamber.runtime.loop import Loop
-from chamber.runtime.safety import Safety
+from chamber.runtime.clock import ScaledClock
+from chamber.service import run as service
 from chamber.telemetry import records
 from chamber.telemetry.bus import Bus, Item
-from chamber.telemetry.mcap.sink import McapSink
+from chamber.telemetry.mcap.writer import McapSink
 
 path, log_dir, speed = sys.argv[1], sys.argv[2], float(sys.argv[3])
 cfg = load(path)
-built = app.build(cfg, path)
-scenario = app.build_scenario(cfg, built, path)
-parts = app.build_service(cfg, built, path)
-driver = hardware.make_driver(cfg, built, parts, scenario, path)
+comp = service.compose(
+    cfg, path, clock=ScaledClock(speed),
+    on_tick=lambda tick: bus.submit(Item("tick", tick)),
+    on_event=lambda kind, data: bus.submit(Item("event", data={"kind": kind, "data": dict(data)})),
+)
 meta = records.Meta(
-    cfg.service.id, cfg.time_unit, cfg.sample_time, tuple(parts.channel_names),
-    tuple(parts.actuator_names), tuple(c.unit for c in cfg.channels),
+    cfg.service.id, cfg.time_unit, cfg.sample_time, tuple(comp.parts.channel_names),
+    tuple(comp.parts.actuator_names), tuple(c.unit for c in cfg.channels),
 )
 
 
@@ -669,16 +581,7 @@ sink = McapSink(
 )
 bus = Bus([sink, Printer()], maxsize=tel.queue)
 bus.start()
-loop = Loop(
-    driver=driver, controller=built.controller, clock=ScaledClock(speed), ts=cfg.sample_time,
-    seconds_per_unit=cfg.seconds_per_unit, u_min=built.u_min, u_max=built.u_max,
-    u_safe=parts.u_safe, setpoint=scenario.setpoint.at,
-    on_tick=lambda tick: bus.submit(Item("tick", tick)),
-    on_event=lambda kind, data: bus.submit(Item("event", data={"kind": kind, "data": dict(data)})),
-    truth=getattr(driver, "true_output", None), controllers=parts.controllers,
-    safety=Safety(parts.safety, built.model.n_outputs),
-)
-loop.run()
+comp.loop.run()
 """
 
 
@@ -713,12 +616,7 @@ def _kill_after(cmd: list[str], ready: Callable[[list[str]], bool], run_s: float
 
 
 def _recovered_ks(path: Path, out: Path) -> list[int]:
-    proc = subprocess.run(
-        [CHAMBER, "log", "recover", str(path), "-o", str(out)],
-        capture_output=True,
-        text=True,
-        timeout=TIMEOUT_S,
-    )
+    proc = _cmd(CHAMBER, "log", "recover", str(path), "-o", str(out))
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.count("\n") == 1 and str(out) in proc.stdout
     return [r["k"] for r in _of(records.TELEMETRY_SCHEMA, list(iter_records(out)))]

@@ -25,18 +25,12 @@ from support import ROOT
 
 from chamber.cli import cmd
 from chamber.config import TelemetrySection
+from chamber.runtime.commands import MAX_PAYLOAD, VERBS, CommandError, parse_payload
 from chamber.runtime.loop import Lateness, Tick
 from chamber.telemetry import records
 from chamber.telemetry.bus import Bus, Item
 from chamber.telemetry.zenoh import session as zenoh_session
-from chamber.telemetry.zenoh.sink import (
-    COMMAND_QUEUE,
-    MAX_PAYLOAD,
-    VERBS,
-    PayloadError,
-    ZenohSink,
-    parse_command,
-)
+from chamber.telemetry.zenoh.sink import COMMAND_QUEUE, ZenohSink
 
 WAIT_S = 5.0
 
@@ -259,7 +253,7 @@ def test_password_files(tmp_path: Path) -> None:
     ],
 )
 def test_payload_formats(verb: str, payload: str, value: Any) -> None:
-    assert parse_command(verb, payload.encode()) == value
+    assert parse_payload(verb, payload.encode()).value == value
 
 
 BAD = [
@@ -314,8 +308,8 @@ BAD = [
 
 @pytest.mark.parametrize(("verb", "payload", "problem"), BAD)
 def test_bad_payloads_are_refused(verb: str, payload: bytes, problem: str) -> None:
-    with pytest.raises(PayloadError, match=problem):
-        parse_command(verb, payload)
+    with pytest.raises(CommandError, match=problem):
+        parse_payload(verb, payload)
 
 
 # ---------------------------------------------------------------------- publishing

@@ -17,6 +17,7 @@ asked for explicitly (``--enable-unsafe-swiftshader``: the page is our own, on l
 from __future__ import annotations
 
 import base64
+import dataclasses
 import fcntl
 import io
 import json
@@ -25,28 +26,27 @@ import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 from PIL import Image
-from support import ROOT
+from support import DEPLOY
+from support.telemetry_run import record
 
-from chamber.compose import app
-from chamber.compose import drivers as hardware
 from chamber.config import load
-from chamber.runtime.clock import VirtualClock
-from chamber.runtime.loop import Loop, Tick
-from chamber.runtime.safety import Safety
+from chamber.runtime.loop import Loop
 from chamber.telemetry import records
-from chamber.ui import dashboard
-from chamber.ui.dashboard import DUTY_COLOURS, SIGNALS, Dashboard, Output, Viewer
+from chamber.ui.dashboard import Dashboard
+from chamber.ui.layout import DUTY_COLOURS, SIGNALS
+from chamber.ui.viewer import Output, Viewer, free_port
 
 pytestmark = pytest.mark.browser
 
 CHROMIUM = Path("/usr/bin/chromium")
-DEPLOY = ROOT / "deploy" / "emulated.toml"
+EMULATED = DEPLOY / "emulated.toml"
 WIDTH, HEIGHT = 1400, 900
 DEADLINE_S = 120.0  # software WebGL: the first frame with data takes ~10 s here
 COLOUR = {role: rgb for role, _, rgb in SIGNALS}
@@ -54,48 +54,19 @@ COLOUR = {role: rgb for role, _, rgb in SIGNALS}
 
 def _payloads() -> list[dict[str, Any]]:
     """deploy/emulated.toml for 120 min on a VirtualClock, with a manual excursion."""
-    cfg = load(DEPLOY)
-    src = str(DEPLOY)
-    built = app.build(cfg, src)
-    scenario = app.build_scenario(cfg, built, src)
-    parts = app.build_service(cfg, built, src)
-    ticks: list[Tick] = []
-    holder: list[Loop] = []
-
-    def on_tick(tick: Tick) -> None:
-        ticks.append(tick)
-        if tick.k in (300, 400):
-            holder[0].command("mode", "manual 0.5" if tick.k == 300 else "run")
-
-    loop = Loop(
-        driver=hardware.make_driver(cfg, built, parts, scenario, src),
-        controller=built.controller,
-        clock=VirtualClock(),
-        ts=cfg.sample_time,
-        seconds_per_unit=cfg.seconds_per_unit,
-        u_min=built.u_min,
-        u_max=built.u_max,
-        u_safe=parts.u_safe,
-        setpoint=scenario.setpoint.at,
-        on_tick=on_tick,
-        safety=Safety(parts.safety, 1),
-    )
-    holder.append(loop)
-    loop.run(120.0)
-    meta = records.Meta(
-        cfg.service.id or "chamber1",
-        cfg.time_unit,
-        cfg.sample_time,
-        tuple(c.name for c in cfg.channels),
-        tuple(a.name for a in cfg.actuators),
-        tuple(c.unit for c in cfg.channels),
-    )
-    wall0 = time.time() - len(ticks)
-    tel = [records.telemetry(t, meta, wall_time=wall0 + i) for i, t in enumerate(ticks)]
+    actions: dict[int, Callable[[Loop], Any]] = {
+        300: lambda lp: lp.command("mode", "manual 0.5"),
+        400: lambda lp: lp.command("mode", "run"),
+    }
+    run = record(load(EMULATED), 120.0, actions)
+    run = dataclasses.replace(run, wall0=time.time() - len(run.ticks))
+    # Without the noise-free output, which would be drawn over the measured line whose
+    # colour the screenshot is searched for.
+    tel = [{**p, "y_true": None} for p in run.telemetry]
     alarm = records.event(
-        meta, "alarm", {"code": "high_limit", "message": "28.9 >= limit 28.5", "t": 81.0}
+        run.meta, "alarm", {"code": "high_limit", "message": "28.9 >= limit 28.5", "t": 81.0}
     )
-    return [records.config(meta, {}), *tel, alarm]
+    return [run.config, *tel, alarm]
 
 
 _TRAMPOLINE = (
@@ -228,7 +199,7 @@ def test_the_served_web_viewer_plots_the_run(tmp_path: Path) -> None:
     if not CHROMIUM.exists():
         pytest.skip(f"{CHROMIUM} is missing (Debian package `chromium`; make test-browser)")
     payloads = _payloads()
-    web, grpc = dashboard.free_port(), dashboard.free_port()
+    web, grpc = free_port(), free_port()
     shot = tmp_path / "dashboard.png"
     with Viewer(Output("serve", web_port=web, grpc_port=grpc)) as viewer:
         assert viewer.url is not None and viewer.url.startswith(f"http://127.0.0.1:{web}/")

@@ -1,0 +1,75 @@
+"""`chamber design FILE` and `chamber simulate FILE` (docs/contract.md §4.1, §4.2), through the
+public Python API (chamber.api ``design`` and ``simulate``).
+
+Both print their result as ``key: value`` lines, or with ``--json`` as one JSON object.
+``simulate --csv OUT`` checks OUT before any work and streams the run chunk by chunk into
+a temporary file that replaces OUT only at the end, so that memory stays bounded whatever
+the duration and a failed run leaves no file; an existing OUT that is not a simulate CSV
+is replaced only with ``--force``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any
+
+from chamber.common import outputs
+
+if TYPE_CHECKING:
+    from chamber.cli.parser import Subcommands
+
+
+def _print(result: Mapping[str, Any], as_json: bool) -> None:
+    if as_json:
+        sys.stdout.write(json.dumps(result, allow_nan=False) + "\n")
+        return
+    for key, value in result.items():
+        print(f"{key}: {value}")
+
+
+def cmd_design(args: argparse.Namespace) -> int:
+    from chamber import api
+
+    _print(api.design(api.load(args.file)).info, args.json)
+    return 0
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from chamber import api
+
+    target = None
+    if args.csv is not None:
+        own = outputs.starts_with(b"t,")
+        target = outputs.target(args.csv, "--csv", force=args.force, own=own)
+    cfg = api.load(args.file)
+    if target is None:
+        metrics = api.simulate(cfg, keep=False).metrics
+    else:
+        with outputs.atomic(target, "w", encoding="utf-8", newline="") as fh:
+            metrics = api.simulate(cfg, csv=fh, keep=False).metrics
+    _print(metrics, args.json)
+    return 0
+
+
+def add_commands(sub: Subcommands) -> None:
+    p = sub.add_parser("design", help="design the file's controller and print it")
+    p.add_argument("file")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_design)
+
+    p = sub.add_parser("simulate", help="run the file's scenario as fast as possible")
+    p.add_argument("file")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--csv", default=None, metavar="OUT.csv", help="write every step")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="replace an existing file that is not a simulate CSV",
+    )
+    p.set_defaults(func=cmd_simulate)
+
+
+__all__ = ["add_commands", "cmd_design", "cmd_simulate"]

@@ -1,0 +1,349 @@
+"""[controller], [controllers.NAME] and [[controller.loops]]: one model per controller type
+(docs/contract.md §2.4, §2.5).
+
+``ControllerSection`` is the discriminated union of them on ``type``
+(``chamber.config.base.typed_union``): each model declares only its own keys, so that a
+key of another type is refused naming the types it belongs to, and an unknown type is
+"unknown controller type ..." with the known ones. The models:
+
+    ControllerBase        type, u_min, u_max (every type)
+      SdtcSection           chapter 3: closed_loop_poles or f1/f2, filter_poles or
+                            filter_complex, keep_poles
+      PidSection            kp, ti, td, derivative_filter, setpoint_weight
+      DecentralizedSection  pairing, loops (one SISO controller table per output)
+      PredictiveSection     horizon, control_horizon and the QP form's du_max, y_min, y_max
+        GpcSection            §2.2.2: lambda
+        GpcDtcSection         chapter 5: lambda, beta, keep_pole_radius or keep_poles
+        GpcMrSection          chapter 6: q, r1, r2, u2_ref
+
+Each checks what it can on its own numbers; what needs the sampled model (how many poles,
+how many values per output) is checked by the composition layer when it designs the
+controller (``chamber.compose.app``). Times (the PID's ``ti`` and ``td``) are in the file's
+``time_unit``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Annotated, Literal
+
+from pydantic import Field, field_validator, model_validator
+
+from chamber.config.base import Fallback, Family, Strict, TypedSection, family_of, typed_union
+from chamber.config.numbers import (
+    MAX_CHANNELS,
+    MAX_ORDER,
+    Index,
+    KeyedError,
+    Limit,
+    Num,
+    NumOrInf,
+    values,
+)
+
+#: keep_poles: a number is a real pole, a pair [re, im] a complex pole and its conjugate.
+KeptPoles = list[Num | Annotated[list[Num], Field(min_length=2, max_length=2)]]
+
+
+def complex_poles(spec: KeptPoles | None) -> list[complex]:
+    """The poles ``keep_poles`` names, each complex pair as both of its poles."""
+    out: list[complex] = []
+    for k in spec or []:
+        if isinstance(k, list):
+            out += [complex(k[0], k[1]), complex(k[0], -k[1])] if k[1] else [complex(k[0])]
+        else:
+            out.append(complex(k))
+    return out
+
+
+class ControllerBase(TypedSection):
+    """The keys of every controller type: the operating limits of the inputs."""
+
+    u_min: Limit | None = None
+    u_max: Limit | None = None
+
+    @classmethod
+    def family(cls) -> Family:
+        return CONTROLLER_SECTIONS
+
+
+class FilterComplex(Strict):
+    beta: Num
+    sigma: Num = Field(gt=0)
+    omega: Num = Field(ge=0, le=math.pi)  # rad per sample: the pair e^(-sigma ± j omega)
+
+    @field_validator("beta")
+    @classmethod
+    def _b(cls, v: float) -> float:
+        if not -1 < v < 1:
+            raise ValueError("beta must lie in (-1, 1)")
+        return v
+
+
+class SdtcSection(ControllerBase):
+    """The SDTC of chapter 3 (controllers/sdtc.py)."""
+
+    type: Literal["sdtc"]
+    closed_loop_poles: list[Num] | None = None
+    f1: list[Num] | None = None
+    f2: list[Num] | None = None
+    filter_poles: Annotated[list[Num], Field(min_length=1, max_length=MAX_ORDER)] | None = None
+    filter_complex: FilterComplex | None = None
+    keep_poles: KeptPoles | None = None
+
+    @model_validator(mode="after")
+    def _poles(self) -> SdtcSection:
+        if self.closed_loop_poles is None and self.f2 is None:
+            raise ValueError("sdtc needs closed_loop_poles, or f1 and f2")
+        if self.closed_loop_poles is not None and (self.f1 is not None or self.f2 is not None):
+            raise ValueError("give closed_loop_poles or f1/f2, not both")
+        if (self.filter_poles is None) == (self.filter_complex is None):
+            raise ValueError("sdtc needs exactly one of filter_poles and filter_complex")
+        if self.filter_poles is not None and any(not -1 < p < 1 for p in self.filter_poles):
+            raise KeyedError("filter_poles", "every pole must lie in (-1, 1)")
+        if self.closed_loop_poles is not None:
+            if not self.closed_loop_poles:
+                raise KeyedError("closed_loop_poles", "needs at least one pole")
+            if any(not -1 < p < 1 for p in self.closed_loop_poles):
+                raise KeyedError("closed_loop_poles", "every pole must lie in (-1, 1)")
+        return self
+
+    def keep(self) -> list[complex]:
+        return complex_poles(self.keep_poles)
+
+
+class PidSection(ControllerBase):
+    """A discrete PID (controllers/pid.py); times in the file's time_unit."""
+
+    type: Literal["pid"]
+    kp: Num | None = None
+    ti: NumOrInf | None = None  # integral time; omitted (or inf): no integral action
+    td: Num | None = None  # derivative time; omitted: no derivative action
+    derivative_filter: Num | None = None  # N: the derivative is filtered by td/N (default 10)
+    setpoint_weight: Num | None = None  # beta: the set-point's weight in P (default 1)
+
+    @model_validator(mode="after")
+    def _tuning(self) -> PidSection:
+        if self.kp is None:
+            raise ValueError("pid needs kp")
+        if not math.isfinite(self.kp) or self.kp == 0.0:
+            raise ValueError("kp must be a finite, non-zero number (negative: reverse acting)")
+        if self.ti is not None and not self.ti > 0:
+            raise ValueError("ti must be positive (omit it for no integral action)")
+        if self.td is not None and not (math.isfinite(self.td) and self.td >= 0):
+            raise ValueError("td must be a finite number >= 0")
+        if self.derivative_filter is not None and not self.derivative_filter > 0:
+            raise KeyedError("derivative_filter", "must be positive")
+        if self.setpoint_weight is not None and not 0 <= self.setpoint_weight <= 1:
+            raise KeyedError("setpoint_weight", "must lie in [0, 1]")
+        return self
+
+
+class DecentralizedSection(ControllerBase):
+    """One SISO loop per output (controllers/decentralized.py); output i is controlled by
+    input pairing[i] (1-based)."""
+
+    type: Literal["decentralized"]
+    pairing: list[Annotated[Index, Field(ge=1, le=MAX_CHANNELS)]] | None = None
+    loops: list[ControllerSection] | None = None
+
+    @model_validator(mode="after")
+    def _loops(self) -> DecentralizedSection:
+        if not self.loops:
+            raise ValueError("decentralized needs [[controller.loops]], one per output")
+        for k, loop in enumerate(self.loops):
+            if isinstance(loop, DecentralizedSection):
+                raise ValueError(f"loops[{k}]: a loop is a SISO controller, not decentralized")
+            if loop.u_min is not None or loop.u_max is not None:
+                raise ValueError(
+                    f"loops[{k}]: set u_min and u_max on [controller]; each loop takes "
+                    "the limits of the input it drives"
+                )
+        n = len(self.loops)
+        if self.pairing is not None and len(self.pairing) != n:
+            raise KeyedError(
+                "pairing",
+                f"has {len(self.pairing)} entries for {n} loop(s): one input per loop",
+            )
+        if self.pairing is not None and sorted(self.pairing) != list(range(1, n + 1)):
+            raise KeyedError(
+                "pairing",
+                f"must be a permutation of 1..{n} (one input per loop, each "
+                "input driven by exactly one loop)",
+            )
+        return self
+
+
+class PredictiveSection(ControllerBase):
+    """The keys of the predictive types (docs/contract.md §2.4). Any of du_max, y_min,
+    y_max (or u_min, u_max) turns on the constrained QP form (controllers/qp.py)."""
+
+    horizon: Index | list[Index] | None = None  # gpc, gpc-mr: N (after the delay); gpc-dtc: [p_i]
+    control_horizon: Index | None = None  # Nu (default 1)
+    du_max: Limit | None = None  # largest change of an input from one sample to the next
+    y_min: Limit | None = None  # output limits over the prediction window (one per output)
+    y_max: Limit | None = None
+
+    def _check_control_horizon(self) -> None:
+        if self.control_horizon is not None and self.control_horizon < 1:
+            raise KeyedError("control_horizon", "must be >= 1")
+
+    def _check_qp_limits(self, *, one_output: bool) -> None:
+        """du_max, y_min and y_max; per-output counts of a MIMO model are checked against
+        the model when it is designed."""
+        if any(not (x > 0) for x in values(self.du_max)):
+            raise ValueError("du_max must be positive (a change per sample)")
+        lo, hi = values(self.y_min), values(self.y_max)
+        if one_output:
+            for key, v in (("y_min", lo), ("y_max", hi)):
+                if len(v) > 1:
+                    raise ValueError(
+                        f"{key} needs one value per output ({self.type} has one), got {len(v)}"
+                    )
+        if lo and hi:
+            if len(lo) != len(hi) and 1 not in (len(lo), len(hi)):
+                raise ValueError(
+                    f"y_min and y_max need as many values (or one), got {len(lo)} and {len(hi)}"
+                )
+            n = max(len(lo), len(hi))
+            lo, hi = (lo * n if len(lo) == 1 else lo), (hi * n if len(hi) == 1 else hi)
+            if any(not a < b for a, b in zip(lo, hi, strict=True)):
+                raise ValueError("y_min must be below y_max for every output")
+
+
+def _check_lambda(lam: float | list[float] | None) -> None:
+    if any(not (math.isfinite(x) and x >= 0) for x in values(lam) or [0.0]):
+        raise ValueError("lambda must be finite and >= 0")
+
+
+class GpcSection(PredictiveSection):
+    """The GPC of §2.2.2, CARIMA with C = 1 (controllers/gpc.py)."""
+
+    type: Literal["gpc"]
+    lambda_: Num | list[Num] | None = Field(default=None, alias="lambda")
+
+    @model_validator(mode="after")
+    def _gpc(self) -> GpcSection:
+        if not isinstance(self.horizon, int):
+            raise ValueError("gpc needs horizon = N (prediction steps after the delay)")
+        if self.horizon < 1:
+            raise ValueError("horizon must be >= 1")
+        if isinstance(self.lambda_, list):
+            raise ValueError("lambda must be one number for gpc")
+        self._check_control_horizon()
+        if self.control_horizon is not None and self.control_horizon > self.horizon:
+            raise KeyedError("control_horizon", f"must be <= horizon ({self.horizon})")
+        _check_lambda(self.lambda_)
+        self._check_qp_limits(one_output=True)
+        return self
+
+
+class GpcDtcSection(PredictiveSection):
+    """The GPC-DTC of chapter 5 (controllers/gpc_dtc.py): n outputs, m >= n inputs."""
+
+    type: Literal["gpc-dtc"]
+    lambda_: Num | list[Num] | None = Field(default=None, alias="lambda")  # or one per input
+    beta: list[Num] | None = None  # one per output, the extra root of C_i (5.31)
+    keep_pole_radius: Num | None = None  # stable model poles inside it stay in C_i
+    keep_poles: KeptPoles | None = None
+
+    @model_validator(mode="after")
+    def _gpc_dtc(self) -> GpcDtcSection:
+        if not isinstance(self.horizon, list) or not self.horizon:
+            raise ValueError("gpc-dtc needs horizon = [p_1, ..., p_n], one per output")
+        if any(p < 0 for p in self.horizon):
+            raise KeyedError("horizon", "every p_i must be >= 0")
+        if not any(p >= 1 for p in self.horizon):
+            # p_i = 0 weighs output i only up to its own delay (thesis example 3 has
+            # p = (0, 15)); with every p_i = 0 no output is weighed after the delays and
+            # the law has nothing to act on.
+            raise KeyedError(
+                "horizon", "at least one p_i must be >= 1 (the window after the delay)"
+            )
+        if self.beta is None:
+            raise ValueError("gpc-dtc needs beta = [b_1, ..., b_n], one per output")
+        if any(not -1 < b < 1 for b in self.beta):
+            raise ValueError("beta must lie in (-1, 1)")
+        if self.keep_pole_radius is not None and self.keep_poles is not None:
+            raise ValueError("give keep_pole_radius or keep_poles, not both")
+        if self.keep_pole_radius is not None and not 0 <= self.keep_pole_radius <= 1:
+            raise ValueError("keep_pole_radius must lie in [0, 1]")
+        self._check_control_horizon()
+        _check_lambda(self.lambda_)
+        self._check_qp_limits(one_output=False)
+        return self
+
+    def keep(self) -> list[complex]:
+        return complex_poles(self.keep_poles)
+
+
+class GpcMrSection(PredictiveSection):
+    """The GPC-MR of chapter 6 (controllers/gpc_mr.py): one output, u1 the cheap input,
+    u2 the expensive one; the model's shape (1 x 2) is checked when it is designed."""
+
+    type: Literal["gpc-mr"]
+    q: Num | None = None  # output weight (default 1)
+    r1: Num | None = None  # weight on Δu1 (default 0)
+    r2: Num | None = None  # weight on u2 - u2_ref (required, > 0)
+    u2_ref: Num | None = None  # u2's steady-state target (default 0)
+
+    @model_validator(mode="after")
+    def _gpc_mr(self) -> GpcMrSection:
+        if not isinstance(self.horizon, int) or self.horizon < 1:
+            raise ValueError("gpc-mr needs horizon = N >= 1 (predictions 1..N)")
+        if self.control_horizon is None or not 1 <= self.control_horizon <= self.horizon:
+            raise ValueError("gpc-mr needs control_horizon = Nu with 1 <= Nu <= horizon")
+        if self.r2 is None or not (math.isfinite(self.r2) and self.r2 > 0):
+            raise ValueError("gpc-mr needs r2 > 0 (the weight that drives u2 to u2_ref)")
+        if self.q is not None and not (math.isfinite(self.q) and self.q > 0):
+            raise ValueError("q must be a positive number")
+        if self.r1 is not None and not (math.isfinite(self.r1) and self.r1 >= 0):
+            raise ValueError("r1 must be a finite number >= 0")
+        self._check_qp_limits(one_output=True)
+        return self
+
+
+#: Every controller type's model, in the order messages list the types.
+AnyController = (
+    SdtcSection | PidSection | DecentralizedSection | GpcSection | GpcDtcSection | GpcMrSection
+)
+#: ``{type: model}``.
+CONTROLLER_SECTIONS = family_of(AnyController)
+CONTROLLER_TYPES = tuple(CONTROLLER_SECTIONS)
+
+
+class UnknownController(Fallback):
+    """A controller table whose type is missing or unknown: says so, and nothing else."""
+
+    type: str
+
+    @field_validator("type")
+    @classmethod
+    def _t(cls, v: str) -> str:
+        raise ValueError(f"unknown controller type {v!r} (known: {', '.join(CONTROLLER_TYPES)})")
+
+
+if TYPE_CHECKING:
+    ControllerSection = AnyController
+else:
+    ControllerSection = typed_union(AnyController, UnknownController, "ControllerSection")
+
+DecentralizedSection.model_rebuild()
+
+
+__all__ = [
+    "CONTROLLER_SECTIONS",
+    "CONTROLLER_TYPES",
+    "AnyController",
+    "ControllerBase",
+    "ControllerSection",
+    "DecentralizedSection",
+    "FilterComplex",
+    "GpcDtcSection",
+    "GpcMrSection",
+    "GpcSection",
+    "PidSection",
+    "PredictiveSection",
+    "SdtcSection",
+    "complex_poles",
+]
