@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from importlib import resources
 
-from chamber.compose import app
-from chamber.compose.app import Built, Scenario
+from chamber.compose import app, scenarios
+from chamber.compose.app import Built
+from chamber.compose.scenarios import Scenario
 from chamber.config import parse
 from controllers import sdtc
 from controllers.sdtc import Sdtc
@@ -32,8 +33,8 @@ def chamber_scenario(ticks: int) -> tuple[Built, Scenario]:
     text = text.replace("duration = 60.0", f"duration = {ticks * 0.2:.1f}")
     cfg = parse(text, "demo.toml")
     built = app.build(cfg, "demo.toml")
-    return built, app.build_scenario(cfg, built, "demo.toml")
+    return built, scenarios.build_scenario(cfg, built, "demo.toml")
 
 
 def plant_of(built: Built) -> DelayedLinearPlant:
-    return app.make_plant(built)
+    return scenarios.make_plant(built)

@@ -26,7 +26,7 @@ from typing import IO, Any, overload
 
 import numpy as np
 
-from chamber.compose import app
+from chamber.compose import app, scenarios
 from chamber.compose import simulation as _sim
 from chamber.config import LoopConfig
 from chamber.config import load as _load
@@ -133,7 +133,7 @@ def simulate(config: ConfigLike, *, csv: IO[str] | None = None, keep: bool = Tru
     src = _resolve(config)
     built = app.build(src.config, src.source)
     # build_scenario refuses a run over limits.ticks or limits.memory_mb.
-    scenario = app.build_scenario(src.config, built, src.source)
+    scenario = scenarios.build_scenario(src.config, built, src.source)
     if not keep:
         return Result(_sim.stream(built, scenario, csv))
     res = _sim.run(built, scenario)

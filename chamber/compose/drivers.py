@@ -23,7 +23,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from chamber.compose import app
+from chamber.compose import app, scenarios
 from chamber.config import ChannelSection, ConfigError, LoopConfig, SerialSection, Usb6009Section
 from drivers import calibration, usb6009
 from drivers.base import Driver
@@ -41,7 +41,7 @@ class Composed:
     cfg: LoopConfig
     built: app.Built
     parts: app.ServiceParts
-    scenario: app.Scenario | None
+    scenario: scenarios.Scenario | None
     source: str
 
 
@@ -60,7 +60,7 @@ def make_driver(
     cfg: LoopConfig,
     built: app.Built,
     parts: app.ServiceParts,
-    scenario: app.Scenario | None,
+    scenario: scenarios.Scenario | None,
     source: str,
 ) -> Driver:
     """The file's [driver]: the emulated chamber, or a real device (not opened)."""
@@ -86,7 +86,7 @@ def reconnect_policy(cfg: LoopConfig, backoff_cap: float = math.inf) -> Reconnec
 
 def _emulated(c: Composed) -> Driver:
     return EmulatedDriver(
-        app.make_plant(c.built),
+        scenarios.make_plant(c.built),
         Actuators(c.parts.physical_min, c.parts.physical_max),
         disturbance=None if c.scenario is None else c.scenario.disturbance.at,
         noise=None if c.scenario is None else c.scenario.make_noise(),

@@ -25,7 +25,9 @@ from typing import IO, Any
 import numpy as np
 
 from chamber.common import outputs
-from chamber.compose.app import Built, Scenario, format_bytes, make_plant
+from chamber.compose.app import Built
+from chamber.compose.control import format_bytes
+from chamber.compose.scenarios import Scenario, make_plant
 from chamber.config import ConfigError, LimitsSection
 from controllers.base import scalar_step
 from sim_plant.plant import DelayedLinearPlant

@@ -79,7 +79,7 @@ class LoopConfig(Strict):
     def _scenario_ticks(self) -> LoopConfig:
         # limits.ticks, checked here so that every command refuses such a file alike (the
         # scenario drives `simulate` and an emulated `run`); simulate's memory is checked
-        # where the scenario is built (chamber.compose.app.build_scenario).
+        # where the scenario is built (chamber.compose.scenarios.build_scenario).
         sc, limit = self.scenario, self.limits.ticks
         if sc is None:
             return self

@@ -4,7 +4,7 @@ continuous state space (docs/contract.md §2.3).
 Validated on the numbers alone: shapes, sizes (``MAX_ORDER``, ``MAX_CHANNELS``), finite
 coefficients, delays >= 0 (whole samples for ``domain = "z"``). Sampling, and the dead time
 against ``[limits] delay_samples``, is done by the composition layer
-(``chamber.compose.app.sample_model``), which reads ``matrix()`` and ``shape()``.
+(``chamber.compose.models.sample_model``), which reads ``matrix()`` and ``shape()``.
 """
 
 from __future__ import annotations

@@ -51,7 +51,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from chamber.compose import app
+from chamber.compose import app, scenarios
 from chamber.config import ConfigError, LoopConfig
 from chamber.runtime import program
 from chamber.runtime.clock import Clock, MonotonicClock, ScaledClock, StopSignal, VirtualClock
@@ -188,7 +188,7 @@ class Composed:
 
     built: app.Built
     parts: app.ServiceParts
-    scenario: app.Scenario | None
+    scenario: scenarios.Scenario | None
     driver: Driver
     loop: Loop
 
@@ -212,7 +212,7 @@ def compose(
     service, its tests and the benchmarks all go through here.
     """
     built = app.build(cfg, source)
-    scenario = app.build_scenario(cfg, built, source) if cfg.scenario is not None else None
+    scenario = scenarios.build_scenario(cfg, built, source) if cfg.scenario is not None else None
     p = built.model.n_outputs
     y_rest = built.y0.copy()
     setpoint: Callable[[float], np.ndarray] = (

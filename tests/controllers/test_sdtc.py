@@ -15,7 +15,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from numpy.polynomial import polynomial as P
 
-from chamber.compose import app
+from chamber.compose import app, scenarios
 from chamber.compose import simulation as simulate
 from chamber.config import parse
 from controllers import poly, sdtc
@@ -147,7 +147,7 @@ def test_table1_example3_ise(
     text = EX3_TOML.format(filter_poles=filter_poles, plant_delay=plant_delay)
     cfg = parse(text, "ex3.toml")
     built = app.build(cfg, "ex3.toml")
-    res = simulate.run(built, app.build_scenario(cfg, built, "ex3.toml"))
+    res = simulate.run(built, scenarios.build_scenario(cfg, built, "ex3.toml"))
     m = res.metrics()
     assert m["stable"] is True
     assert m["ticks"] == 751

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import scipy.signal as sig
 
-from chamber.compose import app
+from chamber.compose import models
 from chamber.config import parse
 from sim_plant import lti
 from sim_plant.plant import DelayedLinearPlant
@@ -99,9 +99,9 @@ filter_poles = [0.9]
 
 
 def test_chamber_539_from_538_mimo_config() -> None:
-    # The same (5.39) through a MIMO [model] table and chamber.compose.app.sample_model.
+    # The same (5.39) through a MIMO [model] table and chamber.compose.models.sample_model.
     cfg = parse(CHAMBER_538_TOML, "chamber538.toml")
-    model = app.sample_model(cfg.model, cfg.sample_time, "chamber538.toml", "model")
+    model = models.sample_model(cfg.model, cfg.sample_time, "chamber538.toml", "model")
     assert (model.n_outputs, model.n_inputs) == (2, 2)
     assert model.ts == TS_CHAMBER
     for ij in CHAMBER_538:
@@ -316,8 +316,8 @@ _CTRL = '\n[controller]\ntype = "sdtc"\nclosed_loop_poles = [0.9]\nfilter_poles 
 @pytest.mark.parametrize(("ss", "tf", "unit", "ts"), SS_VS_TF)
 def test_state_space_config_equals_tf_config(ss: str, tf: str, unit: str, ts: float) -> None:
     head = f'time_unit = "{unit}"\nsample_time = {ts}\n[model]\n'
-    m_ss = app.sample_model(parse(head + ss + _CTRL, "ss.toml").model, ts, "ss.toml", "model")
-    m_tf = app.sample_model(parse(head + tf + _CTRL, "tf.toml").model, ts, "tf.toml", "model")
+    m_ss = models.sample_model(parse(head + ss + _CTRL, "ss.toml").model, ts, "ss.toml", "model")
+    m_tf = models.sample_model(parse(head + tf + _CTRL, "tf.toml").model, ts, "tf.toml", "model")
     assert (m_ss.n_outputs, m_ss.n_inputs) == (m_tf.n_outputs, m_tf.n_inputs)
     for i in range(m_tf.n_outputs):
         for j in range(m_tf.n_inputs):
@@ -335,7 +335,7 @@ def test_discrete_config_z0_term_takes_one_sample_from_the_delay() -> None:
         'time_unit = "s"\nsample_time = 0.2\n[model]\ndomain = "z"\nnum = [0.12]\n'
         "den = [1.0, -1.0]\ndelay_steps = 11\n" + _CTRL
     )
-    g = app.sample_model(parse(text, "z.toml").model, 0.2, "z.toml", "model").element()
+    g = models.sample_model(parse(text, "z.toml").model, 0.2, "z.toml", "model").element()
     ref = lti.sample_tf([0.6], [1.0, 0.0], 0.2, 2.0)  # (3.43) again
     assert g.delay == ref.delay == 10
     np.testing.assert_allclose(g.num, ref.num, atol=1e-15)

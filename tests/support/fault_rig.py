@@ -18,7 +18,7 @@ from typing import Any, Literal
 import numpy as np
 
 from chamber import config
-from chamber.compose import app
+from chamber.compose import app, scenarios
 from chamber.compose import drivers as hardware
 from chamber.runtime.clock import VirtualClock
 from chamber.runtime.loop import Guards, Hooks, Loop, Plant, RunSummary, Tick
@@ -127,7 +127,7 @@ def make_rig(
     cfg = config.load(EMULATED)
     built = app.build(cfg, SRC)
     parts = app.build_service(cfg, built, SRC)
-    scenario = app.build_scenario(cfg, built, SRC)
+    scenario = scenarios.build_scenario(cfg, built, SRC)
     inner = driver
     if inner is None:
         made = hardware.make_driver(cfg, built, parts, scenario, SRC)

@@ -23,7 +23,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from support import DEPLOY
 
-from chamber.compose import app
+from chamber.compose import app, scenarios
 from chamber.compose import drivers as hardware
 from chamber.config import load
 from chamber.runtime.clock import StopSignal, VirtualClock
@@ -68,7 +68,7 @@ def _loop() -> Iterator[Running]:
     cfg = load(DEPLOY / "emulated.toml")
     src = "<fuzz>"
     built = app.build(cfg, src)
-    scenario = app.build_scenario(cfg, built, src)
+    scenario = scenarios.build_scenario(cfg, built, src)
     parts = app.build_service(cfg, built, src)
     r0 = np.asarray(scenario.setpoint.at(0.0), dtype=float)
     clock = SteppedClock()

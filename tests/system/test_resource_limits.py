@@ -30,7 +30,7 @@ from support.examples import MINUTES, SECONDS, chamber_342, example3, mimo_538_m
 
 from chamber.cli import main as cli
 from chamber.common import outputs
-from chamber.compose import app
+from chamber.compose import app, control, models, scenarios
 from chamber.compose import simulation as simulate
 from chamber.config import ConfigError, parse
 from controllers import carima, gpc_mr
@@ -419,17 +419,17 @@ ESTIMATED: list[tuple[str, str]] = [
 @pytest.mark.parametrize("text", [c[1] for c in ESTIMATED], ids=[c[0] for c in ESTIMATED])
 def test_design_estimate_within_twice_the_measured_peak(text: str) -> None:
     cfg = parse(text, "x.toml")
-    model = app.sample_model(cfg.model, cfg.sample_time, "x.toml", "model")
-    estimate, _ = app.design_bytes(cfg.controller, model)
+    model = models.sample_model(cfg.model, cfg.sample_time, "x.toml", "model")
+    estimate, _ = control.design_bytes(cfg.controller, model)
     with traced() as peak:
-        app.build_controller(cfg.controller, model, cfg.sample_time, "x.toml")
+        control.build_controller(cfg.controller, model, cfg.sample_time, "x.toml")
     assert peak[0] <= estimate <= 2.1 * peak[0], (estimate, peak[0], estimate / peak[0])
 
 
-def _built(text: str) -> tuple[app.Built, app.Scenario]:
+def _built(text: str) -> tuple[app.Built, scenarios.Scenario]:
     cfg = parse(text, "x.toml")
     built = app.build(cfg, "x.toml")
-    return built, app.build_scenario(cfg, built, "x.toml")
+    return built, scenarios.build_scenario(cfg, built, "x.toml")
 
 
 @pytest.mark.parametrize(
@@ -470,7 +470,7 @@ def test_stream_memory_does_not_grow_with_the_duration() -> None:
 def test_sizes_match_the_models_they_stand_for() -> None:
     for extra in (0, 7, 300):
         cfg = parse(gpc_dtc(5, extra_samples=extra), "x.toml")
-        model = app.sample_model(cfg.model, 0.2, "x.toml", "model")
+        model = models.sample_model(cfg.model, 0.2, "x.toml", "model")
         rows = model.elements
         args = ([[e.num for e in r] for r in rows], [[e.den for e in r] for r in rows])
         mdl = carima.carima_model(*args, model.delays())
@@ -478,7 +478,7 @@ def test_sizes_match_the_models_they_stand_for() -> None:
         assert sizes == [b.stop - b.start for b in mdl.blocks]
         assert delays == mdl.output_delays().tolist()
         mr = parse(GPC_MR.format(d1=1.86 + extra, d2=0.2 * extra, horizon=5, nu=2), "x.toml")
-        row = app.sample_model(mr.model, 0.2, "x.toml", "model").elements[0]
+        row = models.sample_model(mr.model, 0.2, "x.toml", "model").elements[0]
         els = [(e.num, e.den, e.delay) for e in row]
         assert gpc_mr.state_size(els) == gpc_mr.prediction_model(els).n
     # Shared and zero elements.
@@ -492,11 +492,11 @@ def test_sizes_match_the_models_they_stand_for() -> None:
 
 
 def test_format_bytes() -> None:
-    assert app.format_bytes(3.2e9) == "2.98 GiB"
-    assert app.format_bytes(1 << 30) == "1 GiB"
-    assert app.format_bytes(100 << 20) == "100 MiB"
-    assert app.format_bytes(8.0e12) == "7.28 TiB"
-    assert app.format_bytes(512) == "512 bytes"
+    assert control.format_bytes(3.2e9) == "2.98 GiB"
+    assert control.format_bytes(1 << 30) == "1 GiB"
+    assert control.format_bytes(100 << 20) == "100 MiB"
+    assert control.format_bytes(8.0e12) == "7.28 TiB"
+    assert control.format_bytes(512) == "512 bytes"
 
 
 # ---------------------------------------------------------------- simulate, chunk by chunk

@@ -15,7 +15,7 @@ from numpy.polynomial import polynomial as P
 from support.array_only import array_only
 
 from chamber.cli import main as cli
-from chamber.compose import app
+from chamber.compose import app, scenarios
 from chamber.compose import simulation as simulate
 from chamber.config import parse
 from sim_plant import lti
@@ -242,7 +242,7 @@ def test_noise_is_seeded(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
 def test_fast_siso_path_equals_array_path() -> None:
     cfg = parse(CHAMBER_TOML, "chamber.toml")
     built = app.build(cfg, "chamber.toml")
-    scenario = app.build_scenario(cfg, built, "chamber.toml")
+    scenario = scenarios.build_scenario(cfg, built, "chamber.toml")
     fast = simulate.run(built, scenario)
     again = simulate.run(built, scenario)  # a scenario replays: fresh seeded noise each run
 
@@ -299,9 +299,9 @@ def test_mimo_csv_header_and_rows(tmp_path: Path) -> None:
         np.ones(2),
         np.array([40.0, 20.7]),
     )
-    sp = app.schedule([(0.0, [45.0, 30.0])], 2, built.y0, "x", "scenario.setpoint")
-    q = app.schedule([(5.0, [0.0, -0.2])], 2, np.zeros(2), "x", "scenario.input_disturbance")
-    res = simulate.run(built, app.Scenario(10.0, sp, q, None))
+    sp = scenarios.schedule([(0.0, [45.0, 30.0])], 2, built.y0, "x", "scenario.setpoint")
+    q = scenarios.schedule([(5.0, [0.0, -0.2])], 2, np.zeros(2), "x", "scenario.input_disturbance")
+    res = simulate.run(built, scenarios.Scenario(10.0, sp, q, None))
     assert res.y.shape == (51, 2) and res.u.shape == (51, 2)
     np.testing.assert_array_equal(res.u, np.tile([0.5, 1.0], (51, 1)))  # saturated at u_max
     assert simulate.csv_header(res) == [

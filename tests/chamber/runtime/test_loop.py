@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from chamber.cli.main import load_default
-from chamber.compose import app
+from chamber.compose import app, scenarios
 from chamber.compose import drivers as hardware
 from chamber.compose import simulation as simulate
 from chamber.config import ConfigError, LoopConfig, parse
@@ -80,7 +80,7 @@ def _loop(
     stop: StopSignal | None = None,
 ) -> tuple[Loop, EmulatedDriver, list[Tick]]:
     built = app.build(cfg, "<test>")
-    sc = app.build_scenario(cfg, built, "<test>")
+    sc = scenarios.build_scenario(cfg, built, "<test>")
     emulated = hardware.make_driver(
         cfg, built, app.build_service(cfg, built, "<test>"), sc, "<test>"
     )
@@ -106,7 +106,7 @@ def _loop(
 
 def _simulate(cfg: LoopConfig) -> simulate.SimResult:
     built = app.build(cfg, "<test>")
-    return simulate.run(built, app.build_scenario(cfg, built, "<test>"))
+    return simulate.run(built, scenarios.build_scenario(cfg, built, "<test>"))
 
 
 def _stack(ticks: list[Tick], field: str) -> Vec:
@@ -239,7 +239,7 @@ def test_skipped_ticks_hold_the_input_and_the_plant_keeps_time() -> None:
     held = np.zeros(21)
     for tick, nxt in zip(ticks, [*ks[1:], 21], strict=True):
         held[tick.k : nxt] = tick.u_applied[0]
-    ref = app.make_plant(built)
+    ref = scenarios.make_plant(built)
     y_ref = []
     for j in range(21):
         y_ref.append(ref.output()[0])
@@ -412,7 +412,7 @@ def _spy_loop(
 ) -> tuple[Loop, _SpyDriver, list[Tick]]:
     cfg = _demo()
     built = app.build(cfg, "<test>")
-    inner = EmulatedDriver(app.make_plant(built), Actuators([physical[0]], [physical[1]]))
+    inner = EmulatedDriver(scenarios.make_plant(built), Actuators([physical[0]], [physical[1]]))
     spy = _SpyDriver(inner, bad_read_at)
     loop, _, ticks = _loop(cfg, driver=spy, controller=controller, truth=False)
     return loop, spy, ticks

@@ -1,0 +1,498 @@
+"""The one place a ``[controller] type`` becomes a controller: ``CONTROLLER_TYPES``.
+
+Each entry is a factory and a size estimate. The factory receives the validated section,
+the sampled model, the sample time and the operating limits, and hands the law in
+controllers/ plain arrays and numbers; the estimate refuses a design over [limits]
+memory_mb before anything is allocated. Adding a type: its law in controllers/, its
+section in chamber/config/controllers.py, its entry here (docs/architecture.md §10)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from chamber.compose.models import DEFAULT_LIMITS
+from chamber.config import (
+    ConfigError,
+    ControllerSection,
+    DecentralizedSection,
+    GpcDtcSection,
+    GpcMrSection,
+    GpcSection,
+    LimitsSection,
+    PidSection,
+    PredictiveSection,
+    SdtcSection,
+)
+from controllers import analysis, carima, gpc, gpc_dtc, gpc_mr, pid, sdtc
+from controllers.base import Controller
+from controllers.decentralized import Decentralized
+from controllers.predictive import ConstrainedPredictive
+from controllers.qp import Limits
+from sim_plant import lti
+
+Array = np.ndarray
+
+
+def per_input(
+    value: float | list[float] | None,
+    n: int,
+    default: float,
+    key: str,
+    source: str,
+    per: str = "input",
+) -> Array:
+    """A key given as one number or one per input (or output): ``n`` floats."""
+    if value is None:
+        return np.full(n, default)
+    arr = np.asarray(value if isinstance(value, list) else [value] * n, dtype=float)
+    if arr.size != n:
+        raise ConfigError(source, key, f"needs {n} values (one per {per}), got {arr.size}")
+    return arr
+
+
+def build_controller(
+    section: ControllerSection,
+    model: lti.DiscreteModel,
+    ts: float,
+    source: str,
+    *,
+    limits: LimitsSection = DEFAULT_LIMITS,
+    key: str = "controller",
+    delay_key: str = "model.delay",
+) -> tuple[Controller, dict[str, Any], Array, Array]:
+    """The section's controller on ``model``, its design (``design --json``) and limits.
+
+    The design's memory is estimated first and refused over ``limits.memory_mb``
+    (``check_design_size``); ``key`` is where the section sits in the file
+    (``controller``, ``controllers.NAME``) and ``delay_key`` the model's delay key, for
+    the message.
+    """
+    m = model.n_inputs
+    u_min = per_input(section.u_min, m, -math.inf, f"{key}.u_min", source)
+    u_max = per_input(section.u_max, m, math.inf, f"{key}.u_max", source)
+    if np.any(u_min >= u_max):
+        raise ConfigError(source, f"{key}.u_min", "must be below u_max for every input")
+    check_design_size(section, model, limits.memory_mb, source, key, delay_key)
+    factory = CONTROLLER_TYPES[section.type].make
+    try:
+        # A model with absurd coefficients overflows inside a design; the result is
+        # checked below, so the floating-point warnings would only repeat it.
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            ctrl, info = factory(section, model, ts, u_min, u_max)
+    except ValueError as exc:
+        raise ConfigError(source, key, str(exc)) from None
+    if not _all_finite(info):
+        raise ConfigError(
+            source,
+            key,
+            "the design is not finite (it overflowed): check the model's coefficients "
+            "and the tuning",
+        )
+    return ctrl, info, u_min, u_max
+
+
+def _all_finite(x: Any) -> bool:
+    """Every number in a design's description (nested dicts and lists) is finite; limits
+    that are absent are None, never an infinity, in ``design --json``."""
+    if isinstance(x, dict):
+        return all(_all_finite(v) for v in x.values())
+    if isinstance(x, list | tuple):
+        return all(_all_finite(v) for v in x)
+    if isinstance(x, np.ndarray):
+        return bool(np.all(np.isfinite(x))) if x.dtype.kind in "fc" else True
+    if isinstance(x, float | np.floating):
+        return math.isfinite(float(x))
+    return True
+
+
+def _require_siso(model: lti.DiscreteModel, kind: str, instead: str) -> None:
+    if not model.is_siso:
+        raise ValueError(
+            f"{kind} controls one input and one output; the model is "
+            f"{model.n_outputs} x {model.n_inputs} (use {instead})"
+        )
+
+
+def _make_sdtc(
+    s: ControllerSection, model: lti.DiscreteModel, ts: float, u_min: Array, u_max: Array
+) -> tuple[Controller, dict[str, Any]]:
+    assert isinstance(s, SdtcSection)
+    _require_siso(model, "sdtc", "gpc-dtc")
+    g = model.element()
+    if s.filter_poles is not None:
+        vden = sdtc.filter_denominator(poles=s.filter_poles)
+    else:
+        fc = s.filter_complex
+        assert fc is not None
+        vden = sdtc.filter_denominator(beta=fc.beta, sigma=fc.sigma, omega=fc.omega)
+    d = sdtc.design(
+        g.num,
+        g.den,
+        g.delay,
+        closed_loop_poles=s.closed_loop_poles,
+        f1=s.f1,
+        f2=s.f2,
+        filter_den=vden,
+        keep_poles=s.keep(),
+    )
+    return sdtc.Sdtc(d, ts, float(u_min[0]), float(u_max[0])), d.as_dict()
+
+
+def _make_pid(
+    s: ControllerSection, model: lti.DiscreteModel, ts: float, u_min: Array, u_max: Array
+) -> tuple[Controller, dict[str, Any]]:
+    _require_siso(model, "pid", "decentralized")
+    assert isinstance(s, PidSection) and s.kp is not None
+    c = pid.Pid(
+        s.kp,
+        s.ti,
+        s.td,
+        ts=ts,
+        n=10.0 if s.derivative_filter is None else s.derivative_filter,
+        beta=1.0 if s.setpoint_weight is None else s.setpoint_weight,
+        u_min=float(u_min[0]),
+        u_max=float(u_max[0]),
+    )
+    return c, c.as_dict()
+
+
+def _make_decentralized(
+    s: ControllerSection, model: lti.DiscreteModel, ts: float, u_min: Array, u_max: Array
+) -> tuple[Controller, dict[str, Any]]:
+    assert isinstance(s, DecentralizedSection)
+    p, m = model.n_outputs, model.n_inputs
+    loops = s.loops or []
+    if p != m:
+        raise ValueError(f"decentralized control needs a square model; it is {p} x {m}")
+    if len(loops) != p:
+        raise ValueError(f"needs one loop per output: the model has {p}, {len(loops)} given")
+    pairing = [j - 1 for j in s.pairing] if s.pairing is not None else list(range(p))
+    ctrls: list[Controller] = []
+    infos: list[dict[str, Any]] = []
+    for i, (loop, j) in enumerate(zip(loops, pairing, strict=True)):
+        # Loop i is designed on its paired element alone; the rest is coupling.
+        element = lti.DiscreteModel(((model.element(i, j),),), ts)
+        try:
+            ctrl, info = CONTROLLER_TYPES[loop.type].make(
+                loop, element, ts, u_min[j : j + 1], u_max[j : j + 1]
+            )
+        except ValueError as exc:
+            raise ValueError(f"loops[{i}] (y{i + 1} by u{j + 1}): {exc}") from None
+        ctrls.append(ctrl)
+        infos.append(info)
+    info_all = {"type": "decentralized", "pairing": [j + 1 for j in pairing], "loops": infos}
+    return Decentralized(ctrls, pairing), info_all
+
+
+def _make_gpc(
+    s: ControllerSection, model: lti.DiscreteModel, ts: float, u_min: Array, u_max: Array
+) -> tuple[Controller, dict[str, Any]]:
+    _require_siso(model, "gpc", "gpc-dtc")
+    assert isinstance(s, GpcSection)
+    assert isinstance(s.horizon, int) and not isinstance(s.lambda_, list)
+    g = model.element()
+    nu = 1 if s.control_horizon is None else s.control_horizon
+    lam = 0.0 if s.lambda_ is None else s.lambda_
+    limits = _qpper_input(s, model, u_min, u_max)
+    if limits is not None:
+        qd = gpc_mr.design_gpc((g.num, g.den, g.delay), s.horizon, nu, lam=lam)
+        info = dict(qd.as_dict(), type="gpc", constrained=True, constraints=_described(limits))
+        return ConstrainedPredictive(gpc_mr.qp_form(qd), ts, limits), info
+    d = gpc.design(g.num, g.den, g.delay, horizon=s.horizon, control_horizon=nu, lam=lam)
+    return gpc.Gpc(d, ts, float(u_min[0]), float(u_max[0])), dict(d.as_dict(), constrained=False)
+
+
+def _make_gpc_dtc(
+    s: ControllerSection, model: lti.DiscreteModel, ts: float, u_min: Array, u_max: Array
+) -> tuple[Controller, dict[str, Any]]:
+    assert isinstance(s, GpcDtcSection) and isinstance(s.horizon, list) and s.beta is not None
+    rows = model.elements
+    d = gpc_dtc.design(
+        [[e.num for e in row] for row in rows],
+        [[e.den for e in row] for row in rows],
+        model.delays(),
+        horizon=s.horizon,
+        control_horizon=1 if s.control_horizon is None else s.control_horizon,
+        lam=0.0 if s.lambda_ is None else s.lambda_,
+        beta=s.beta,
+        keep_pole_radius=1.0 if s.keep_pole_radius is None else s.keep_pole_radius,
+        keep_poles=None if s.keep_poles is None else s.keep(),
+    )
+    limits = _qpper_input(s, model, u_min, u_max)
+    if limits is None:
+        return gpc_dtc.GpcDtc(d, ts, u_min, u_max), dict(analysis.design_dict(d), constrained=False)
+    info = dict(analysis.design_dict(d), constrained=True, constraints=_described(limits))
+    return ConstrainedPredictive(gpc_dtc.qp_form(d), ts, limits), info
+
+
+def _qpper_input(
+    s: PredictiveSection, model: lti.DiscreteModel, u_min: Array, u_max: Array
+) -> Limits | None:
+    """The constrained form's limits, or None when no limit is given (docs/contract.md §2:
+    any of u_min, u_max, du_max, y_min, y_max turns the QP on)."""
+    if all(v is None for v in (s.u_min, s.u_max, s.du_max, s.y_min, s.y_max)):
+        return None
+    n = model.n_outputs
+    for key in ("y_min", "y_max"):
+        v = getattr(s, key)
+        if isinstance(v, list) and len(v) not in (1, n):
+            raise ValueError(f"{key} needs 1 or {n} values (one per output), got {len(v)}")
+    return Limits.of(
+        model.n_inputs,
+        u_min=u_min,
+        u_max=u_max,
+        du_max=s.du_max,
+        y_min=s.y_min,
+        y_max=s.y_max,
+        n=n,
+    )
+
+
+def _described(limits: Limits) -> dict[str, list[float | None]]:
+    """The limits for ``design --json``: one entry per channel, null where none."""
+
+    def finite(a: Array) -> list[float | None]:
+        return [float(x) if math.isfinite(x) else None for x in np.atleast_1d(a)]
+
+    return {
+        "u_min": finite(limits.u_min),
+        "u_max": finite(limits.u_max),
+        "du_max": finite(limits.du_max),
+        "y_min": finite(limits.y_min),
+        "y_max": finite(limits.y_max),
+    }
+
+
+def _make_gpc_mr(
+    s: ControllerSection, model: lti.DiscreteModel, ts: float, u_min: Array, u_max: Array
+) -> tuple[Controller, dict[str, Any]]:
+    p, m = model.n_outputs, model.n_inputs
+    if (p, m) != (1, 2):
+        raise ValueError(
+            "gpc-mr controls one output with two inputs (u1 the cheap one, u2 the "
+            f"expensive one); the model is {p} x {m}"
+        )
+    assert isinstance(s, GpcMrSection) and s.r2 is not None
+    assert isinstance(s.horizon, int) and s.control_horizon is not None
+    row = [(e.num, e.den, e.delay) for e in model.elements[0]]
+    d = gpc_mr.design(
+        row,
+        s.horizon,
+        s.control_horizon,
+        q=1.0 if s.q is None else s.q,
+        r1=0.0 if s.r1 is None else s.r1,
+        r2=s.r2,
+        u2_ref=0.0 if s.u2_ref is None else s.u2_ref,
+    )
+    info = d.as_dict()
+    limits = _qpper_input(s, model, u_min, u_max)
+    if limits is None:
+        # docs/contract.md §2: no limits, the saturation-aware unconstrained law (6.25).
+        return gpc_mr.GpcMr(d, ts, u_min, u_max), dict(info, constrained=False)
+    info.update(constrained=True, constraints=_described(limits))
+    return ConstrainedPredictive(gpc_mr.qp_form(d), ts, limits), info
+
+
+# ------------------------------------------------------------------ design sizes
+
+_MIB = 1 << 20
+
+#: The longest prediction horizon, in samples. Every predictive design steps through its
+#: whole window (the E_j recursion, the powers H A^j, the Markov parameters: one
+#: interpreter step each), so a horizon of 10^6 that fits in memory (the QP forms are
+#: linear in it) would still take minutes; 10^5 samples is over two days at 2 s, far
+#: longer than any plant here settles.
+MAX_HORIZON = 10_000
+
+#: Estimates the memory of a design from the section and the sampled model: (bytes, the
+#: key within the section that drives it, or None when the model's dead time does).
+SizeOf = Callable[[ControllerSection, lti.DiscreteModel], tuple[int, str | None]]
+
+
+def format_bytes(nbytes: float) -> str:
+    """2.98 GiB, 100 MiB, ...: three significant digits in the largest unit that fits."""
+    for name, unit in (("TiB", 1 << 40), ("GiB", 1 << 30), ("MiB", 1 << 20), ("KiB", 1 << 10)):
+        if nbytes >= unit:
+            return f"{nbytes / unit:.3g} {name}"
+    return f"{int(nbytes)} bytes"
+
+
+def design_bytes(section: ControllerSection, model: lti.DiscreteModel) -> tuple[int, str | None]:
+    """An upper estimate of the memory building ``section``'s controller on ``model``
+    takes at its peak (bytes; the leaves' ``design_bytes``), and what drives it: a key
+    of the section (``horizon``, ``loops[1].horizon``) or None for the model's delay.
+
+    Computed from sizes alone (orders, delays, horizons), never by designing. A section
+    whose sizes cannot be read is left to its factory, which refuses it with its own
+    message: its estimate is 0.
+    """
+    try:
+        return CONTROLLER_TYPES[section.type].size(section, model)
+    except (ValueError, TypeError, IndexError, KeyError, AssertionError):
+        return 0, None
+
+
+def check_horizons(section: ControllerSection, source: str, key: str) -> None:
+    """Refuse a prediction horizon over ``MAX_HORIZON`` samples (loops included)."""
+    horizon = section.horizon if isinstance(section, PredictiveSection) else None
+    values = horizon if isinstance(horizon, list) else [horizon]
+    for h in values:
+        if isinstance(h, int) and h > MAX_HORIZON:
+            raise ConfigError(
+                source,
+                f"{key}.horizon",
+                f"{h} samples; a prediction horizon is at most {MAX_HORIZON} samples",
+            )
+    loops = section.loops if isinstance(section, DecentralizedSection) else None
+    for i, loop in enumerate(loops or []):
+        check_horizons(loop, source, f"{key}.loops[{i}]")
+
+
+def check_design_size(
+    section: ControllerSection,
+    model: lti.DiscreteModel,
+    limit_mb: int,
+    source: str,
+    key: str,
+    delay_key: str,
+) -> None:
+    """Refuse a design whose estimated memory exceeds ``limit_mb`` MiB (limits.memory_mb),
+    naming the key that drives it, before any of its matrices is allocated; and a
+    horizon over ``MAX_HORIZON`` whatever the memory."""
+    check_horizons(section, source, key)
+    need, knob = design_bytes(section, model)
+    limit = limit_mb * _MIB
+    if need > limit:
+        raise ConfigError(
+            source,
+            f"{key}.{knob}" if knob is not None else delay_key,
+            f"the design needs about {format_bytes(need)} (limit {format_bytes(limit)}, "
+            "limits.memory_mb)",
+        )
+
+
+def _driver(need: int, without_delay: int) -> tuple[int, str | None]:
+    # A predictive design grows with its horizon and with the model's dead time (through
+    # the states or the prediction window): name the horizon unless the delay dominates.
+    return need, ("horizon" if 2 * without_delay >= need else None)
+
+
+def _constrained(s: PredictiveSection) -> bool:
+    """The QP form: any limit given (docs/contract.md §2, as in ``_qp_limits``)."""
+    return any(v is not None for v in (s.u_min, s.u_max, s.du_max, s.y_min, s.y_max))
+
+
+def _has_outputper_input(s: PredictiveSection) -> bool:
+    return s.y_min is not None or s.y_max is not None
+
+
+def _size_sdtc(s: ControllerSection, model: lti.DiscreteModel) -> tuple[int, str | None]:
+    g = model.element()
+    return sdtc.design_bytes(max(g.den.size, g.num.size) - 1, g.delay), None
+
+
+def _size_pid(s: ControllerSection, model: lti.DiscreteModel) -> tuple[int, str | None]:
+    return 0, None
+
+
+def _size_gpc(s: ControllerSection, model: lti.DiscreteModel) -> tuple[int, str | None]:
+    g = model.element()
+    assert isinstance(s, GpcSection) and isinstance(s.horizon, int)
+    big_n, nu = s.horizon, s.control_horizon or 1
+    qp, out_rows = _constrained(s), s.horizon if _has_outputper_input(s) else 0
+
+    def size(d: int) -> int:
+        if qp:  # the QP form is designed by gpc_mr.design_gpc, window d+1 .. d+N
+            n = gpc_mr.state_size([(g.num, g.den, d)])
+            return gpc_mr.design_bytes(n, 1, big_n, d + big_n, nu, qp=True, output_rows=out_rows)
+        return gpc.design_bytes(max(g.den.size, g.num.size) - 1, d, big_n, nu)
+
+    return _driver(size(g.delay), size(0))
+
+
+def _size_gpc_dtc(s: ControllerSection, model: lti.DiscreteModel) -> tuple[int, str | None]:
+    assert isinstance(s, GpcDtcSection) and isinstance(s.horizon, list)
+    rows = model.elements
+    num = [[e.num for e in row] for row in rows]
+    den = [[e.den for e in row] for row in rows]
+    nu = s.control_horizon or 1
+
+    def size(delays: Array) -> int:
+        states, out_delays = carima.block_sizes(num, den, delays)
+        assert isinstance(s.horizon, list)
+        big_n = max(p + d for p, d in zip(s.horizon, out_delays, strict=True))
+        # Output limits hold at the prediction steps some input reaches: after each
+        # output's shortest delay.
+        out_rows = 0
+        if _has_outputper_input(s):
+            out_rows = sum(max(big_n - int(min(row)), 0) for row in delays)
+        return gpc_dtc.design_bytes(
+            states, model.n_inputs, big_n, nu, qp=_constrained(s), output_rows=out_rows
+        )
+
+    delays = model.delays()
+    return _driver(size(delays), size(np.zeros_like(delays)))
+
+
+def _size_gpc_mr(s: ControllerSection, model: lti.DiscreteModel) -> tuple[int, str | None]:
+    assert isinstance(s, GpcMrSection)
+    assert isinstance(s.horizon, int) and s.control_horizon is not None
+    row = model.elements[0]
+    big_n, nu = s.horizon, s.control_horizon
+
+    def size(delays: list[int]) -> int:
+        els = [(e.num, e.den, d) for e, d in zip(row, delays, strict=True)]
+        out_rows = max(big_n - min(delays), 0) if _has_outputper_input(s) else 0
+        n = gpc_mr.state_size(els)
+        return gpc_mr.design_bytes(
+            n, len(els), big_n, big_n, nu, qp=_constrained(s), output_rows=out_rows
+        )
+
+    return _driver(size([e.delay for e in row]), size([0] * len(row)))
+
+
+def _size_decentralized(s: ControllerSection, model: lti.DiscreteModel) -> tuple[int, str | None]:
+    # The loops' designs are all kept: their sizes add up; the largest names the key.
+    assert isinstance(s, DecentralizedSection)
+    loops = s.loops or []
+    pairing = [j - 1 for j in s.pairing] if s.pairing is not None else list(range(len(loops)))
+    total, top, top_key = 0, -1, None
+    for i, (loop, j) in enumerate(zip(loops, pairing, strict=True)):
+        element = lti.DiscreteModel(((model.element(i, j),),), model.ts)
+        need, knob = design_bytes(loop, element)
+        total += need
+        if need > top:
+            top, top_key = need, None if knob is None else f"loops[{i}].{knob}"
+    return total, top_key
+
+
+Factory = Callable[
+    [ControllerSection, lti.DiscreteModel, float, Array, Array],
+    tuple[Controller, dict[str, Any]],
+]
+
+
+@dataclass(frozen=True)
+class ControllerType:
+    """How one ``[controller] type`` becomes a controller: its factory (section, sampled
+    model, ts, u_min, u_max -> the controller and its ``design --json``) and the estimate
+    of its design's peak memory (section, sampled model -> bytes and the key driving it)."""
+
+    make: Factory
+    size: SizeOf
+
+
+#: The one place a controller ``type`` becomes a class (its keys: chamber/config/controllers.py).
+CONTROLLER_TYPES: dict[str, ControllerType] = {
+    "sdtc": ControllerType(_make_sdtc, _size_sdtc),
+    "pid": ControllerType(_make_pid, _size_pid),
+    "decentralized": ControllerType(_make_decentralized, _size_decentralized),
+    "gpc": ControllerType(_make_gpc, _size_gpc),
+    "gpc-dtc": ControllerType(_make_gpc_dtc, _size_gpc_dtc),
+    "gpc-mr": ControllerType(_make_gpc_mr, _size_gpc_mr),
+}
