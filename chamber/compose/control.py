@@ -1,4 +1,4 @@
-"""The one place a ``[controller] type`` becomes a controller: ``CONTROLLER_TYPES``.
+"""The one place a ``[controller] type`` becomes a controller: ``CONTROLLERS``.
 
 Each entry is a factory and a size estimate. The factory receives the validated section,
 the sampled model, the sample time and the operating limits, and hands the law in
@@ -78,7 +78,7 @@ def build_controller(
     if np.any(u_min >= u_max):
         raise ConfigError(source, f"{key}.u_min", "must be below u_max for every input")
     check_design_size(section, model, limits.memory_mb, source, key, delay_key)
-    factory = CONTROLLER_TYPES[section.type].make
+    factory = CONTROLLERS[section.type].make
     try:
         # A model with absurd coefficients overflows inside a design; the result is
         # checked below, so the floating-point warnings would only repeat it.
@@ -178,7 +178,7 @@ def _make_decentralized(
         # Loop i is designed on its paired element alone; the rest is coupling.
         element = lti.DiscreteModel(((model.element(i, j),),), ts)
         try:
-            ctrl, info = CONTROLLER_TYPES[loop.type].make(
+            ctrl, info = CONTROLLERS[loop.type].make(
                 loop, element, ts, u_min[j : j + 1], u_max[j : j + 1]
             )
         except ValueError as exc:
@@ -332,7 +332,7 @@ def design_bytes(section: ControllerSection, model: lti.DiscreteModel) -> tuple[
     message: its estimate is 0.
     """
     try:
-        return CONTROLLER_TYPES[section.type].size(section, model)
+        return CONTROLLERS[section.type].size(section, model)
     except (ValueError, TypeError, IndexError, KeyError, AssertionError):
         return 0, None
 
@@ -488,7 +488,7 @@ class ControllerType:
 
 
 #: The one place a controller ``type`` becomes a class (its keys: chamber/config/controllers.py).
-CONTROLLER_TYPES: dict[str, ControllerType] = {
+CONTROLLERS: dict[str, ControllerType] = {
     "sdtc": ControllerType(_make_sdtc, _size_sdtc),
     "pid": ControllerType(_make_pid, _size_pid),
     "decentralized": ControllerType(_make_decentralized, _size_decentralized),
