@@ -18,7 +18,7 @@ key of another type is refused naming the types it belongs to, and an unknown ty
 
 Each checks what it can on its own numbers; what needs the sampled model (how many poles,
 how many values per output) is checked by the composition layer when it designs the
-controller (``chamber.compose.app``). Times (the PID's ``ti`` and ``td``) are in the file's
+controller (``chamber.compose.control``). Times (the PID's ``ti`` and ``td``) are in the file's
 ``time_unit``.
 """
 

@@ -119,7 +119,7 @@ class TelemetrySection(Strict):
 class LimitsSection(Strict):
     """[limits]: how large a design or a simulation may grow before it is refused.
 
-    Checked before anything is allocated (chamber.compose.app, chamber.compose.simulation),
+    Checked before anything is allocated (chamber.compose.control, chamber.compose.simulation),
     so that a typo in a delay, a horizon or a duration is a one-line error rather than a process the
     kernel kills. Raise them for a case that is meant to be large.
     """
