@@ -57,7 +57,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -383,6 +383,18 @@ def bench_sinks(ch: Chamber, ticks: list[Tick]) -> None:
         f"writes one every {WRITE_PERIOD_S * 1e3:g} ms)"
     )
     print(f"  {'':<46}{'median':>9}{'p99':>9}{'max':>10}")
+    payloads, dumps = _encoding_rows(ch, ticks)
+    with tempfile.TemporaryDirectory(prefix="bench-telemetry-") as tmp:
+        _zenoh_rows(ch, items)
+        _mcap_row(ch, items, tmp)
+        _printer_row(ch, items)
+        _pair_rows(ch, items, payloads, dumps, tmp)
+
+
+def _encoding_rows(
+    ch: Chamber, ticks: list[Tick]
+) -> tuple[list[dict[str, Any]], Callable[[Mapping[str, Any]], bytes] | None]:
+    """The pieces of a tick's telemetry: the dict, its JSON, its protobuf, a bare put."""
     meta = ch.meta
 
     row("records.telemetry() (the dict)", per_call_us(lambda t: records.telemetry(t, meta), ticks))
@@ -407,98 +419,118 @@ def bench_sinks(ch: Chamber, ticks: list[Tick]) -> None:
         row("  its zenoh put(), no subscriber", per_call_us(pub.put, encoded))
     finally:
         zenoh_session.close_quietly(pub, session)
+    return payloads, dumps
 
-    with tempfile.TemporaryDirectory(prefix="bench-telemetry-") as tmp:
-        endpoint = free_endpoint()
-        sink = ZenohSink(meta, listen=[endpoint], config_payload=ch.body)
-        sink.open()
-        try:
+
+def _zenoh_rows(ch: Chamber, items: list[Item]) -> None:
+    """ZenohSink.write without and with a subscriber process."""
+    meta, n = ch.meta, len(items)
+    endpoint = free_endpoint()
+    sink = ZenohSink(meta, listen=[endpoint], config_payload=ch.body)
+    sink.open()
+    try:
+        for it_ in items[:500]:
+            sink.write(it_)
+        row("ZenohSink.write, peer, no subscriber", timed_writes(sink.write, items))
+        with children() as kids:
+            sub = Child("subscriber", subscriber_args(endpoint, sink.key("telemetry")))
+            kids.append(sub)
+            sub.expect("ready", START_TIMEOUT_S)
+            time.sleep(0.5)  # the subscription reaches the sink's session
             for it_ in items[:500]:
                 sink.write(it_)
-            row("ZenohSink.write, peer, no subscriber", timed_writes(sink.write, items))
-            with children() as kids:
-                sub = Child("subscriber", subscriber_args(endpoint, sink.key("telemetry")))
-                kids.append(sub)
-                sub.expect("ready", START_TIMEOUT_S)
-                time.sleep(0.5)  # the subscription reaches the sink's session
-                for it_ in items[:500]:
-                    sink.write(it_)
-                time.sleep(0.2)
-                costs = timed_writes(sink.write, items)
-                time.sleep(0.5)
-                sub.send("stop")
-                got = json.loads(sub.expect("result", 60.0))["samples"]
-            row(
-                "ZenohSink.write, peer, 1 subscriber process",
-                costs,
-                f"{len(got)} of {500 + n} written arrived",
-            )
-        finally:
-            sink.close()
-
-        mcap = McapSink(tmp, meta.chamber_id, meta, rotate_mb=64.0, config_payload=ch.body)
-        mcap.open()
-        try:
-            for it_ in items[:500]:
-                mcap.write(it_)
-            row("McapSink.write, temp dir, fsync off", timed_writes(mcap.write, items))
-        finally:
-            mcap.close()
-
-        with open(os.devnull, "w", encoding="utf-8") as devnull:
-            printer = TickPrinter(
-                devnull,
-                n_outputs=len(meta.channels),
-                n_inputs=len(meta.actuators),
-                ts=meta.ts,
-                time_unit=meta.time_unit,
-                u_min=ch.u_min,
-                u_max=ch.u_max,
-            )
-            row(
-                "TickPrinter, /dev/null (on the loop thread)",
-                timed_writes(lambda item: printer(item.tick), items),  # type: ignore[arg-type]
-            )
-
-        # zenoh + MCAP per tick, as the service's bus runs them (zenoh first); the
-        # variants take turns on every tick, in a rotating order.
-        zs = ZenohSink(meta, listen=[free_endpoint()], config_payload=ch.body)
-        ms = McapSink(Path(tmp) / "pair", meta.chamber_id, meta, config_payload=ch.body)
-        zs.open()
-        ms.open()
-        clock = time.perf_counter_ns
-        try:
-            with Variants() as var:
-                names = var.names
-                cost: dict[str, list[float]] = {name: [] for name in names}
-                for i in paced(len(names) * (n + 500), WRITE_PERIOD_S):
-                    r, j = divmod(i, len(names))
-                    name = names[(j + r) % len(names)]
-                    item = items[(r - 500) % n]
-                    var.select(name)
-                    t0 = clock()
-                    zs.write(item)
-                    ms.write(item)
-                    if r >= 500:  # the first 500 rounds warm up
-                        cost[name].append((clock() - t0) / 1e3)
-                var.select(names[-1])
-                same = sum(var.dumps(d) == dumps(d) for d in payloads) if dumps else 0
-        finally:
-            zs.close()
-            ms.close()
-        base = statistics.median(cost["now"])
-        for name in names:
-            med = statistics.median(cost[name])
-            note = "" if name == "now" else f"median {med - base:+.1f} us vs now"
-            if name == "built once + fast JSON":
-                note += f"; same bytes for {same} of {n} payloads"
-            row(f"zenoh + MCAP a tick: {name}", cost[name], note)
-        saved = base - statistics.median(cost["built once"])
-        print(
-            f"  -> building the dict once per tick saves {saved:.1f} us of {base:.1f} "
-            f"({100.0 * saved / base:.0f} %) a tick on the bus thread; a tick lasts "
-            f"{ch.cfg.sample_time * ch.cfg.seconds_per_unit:g} s"
+            time.sleep(0.2)
+            costs = timed_writes(sink.write, items)
+            time.sleep(0.5)
+            sub.send("stop")
+            got = json.loads(sub.expect("result", 60.0))["samples"]
+        row(
+            "ZenohSink.write, peer, 1 subscriber process",
+            costs,
+            f"{len(got)} of {500 + n} written arrived",
         )
+    finally:
+        sink.close()
+
+
+def _mcap_row(ch: Chamber, items: list[Item], tmp: str) -> None:
+    meta = ch.meta
+    mcap = McapSink(tmp, meta.chamber_id, meta, rotate_mb=64.0, config_payload=ch.body)
+    mcap.open()
+    try:
+        for it_ in items[:500]:
+            mcap.write(it_)
+        row("McapSink.write, temp dir, fsync off", timed_writes(mcap.write, items))
+    finally:
+        mcap.close()
+
+
+def _printer_row(ch: Chamber, items: list[Item]) -> None:
+    meta = ch.meta
+    with open(os.devnull, "w", encoding="utf-8") as devnull:
+        printer = TickPrinter(
+            devnull,
+            n_outputs=len(meta.channels),
+            n_inputs=len(meta.actuators),
+            ts=meta.ts,
+            time_unit=meta.time_unit,
+            u_min=ch.u_min,
+            u_max=ch.u_max,
+        )
+        row(
+            "TickPrinter, /dev/null (on the loop thread)",
+            timed_writes(lambda item: printer(item.tick), items),  # type: ignore[arg-type]
+        )
+
+
+def _pair_rows(
+    ch: Chamber,
+    items: list[Item],
+    payloads: list[dict[str, Any]],
+    dumps: Callable[[Mapping[str, Any]], bytes] | None,
+    tmp: str,
+) -> None:
+    """zenoh + MCAP per tick, as the service's bus runs them, in every variant."""
+    meta, n = ch.meta, len(items)
+    # zenoh + MCAP per tick, as the service's bus runs them (zenoh first); the
+    # variants take turns on every tick, in a rotating order.
+    zs = ZenohSink(meta, listen=[free_endpoint()], config_payload=ch.body)
+    ms = McapSink(Path(tmp) / "pair", meta.chamber_id, meta, config_payload=ch.body)
+    zs.open()
+    ms.open()
+    clock = time.perf_counter_ns
+    try:
+        with Variants() as var:
+            names = var.names
+            cost: dict[str, list[float]] = {name: [] for name in names}
+            for i in paced(len(names) * (n + 500), WRITE_PERIOD_S):
+                r, j = divmod(i, len(names))
+                name = names[(j + r) % len(names)]
+                item = items[(r - 500) % n]
+                var.select(name)
+                t0 = clock()
+                zs.write(item)
+                ms.write(item)
+                if r >= 500:  # the first 500 rounds warm up
+                    cost[name].append((clock() - t0) / 1e3)
+            var.select(names[-1])
+            same = sum(var.dumps(d) == dumps(d) for d in payloads) if dumps else 0
+    finally:
+        zs.close()
+        ms.close()
+    base = statistics.median(cost["now"])
+    for name in names:
+        med = statistics.median(cost[name])
+        note = "" if name == "now" else f"median {med - base:+.1f} us vs now"
+        if name == "built once + fast JSON":
+            note += f"; same bytes for {same} of {n} payloads"
+        row(f"zenoh + MCAP a tick: {name}", cost[name], note)
+    saved = base - statistics.median(cost["built once"])
+    print(
+        f"  -> building the dict once per tick saves {saved:.1f} us of {base:.1f} "
+        f"({100.0 * saved / base:.0f} %) a tick on the bus thread; a tick lasts "
+        f"{ch.cfg.sample_time * ch.cfg.seconds_per_unit:g} s"
+    )
 
 
 # --------------------------------------------------------------------------- part 2
@@ -628,7 +660,14 @@ def bench_fleet(n_chambers: int, seconds: float) -> None:
                 got = json.loads(sub.expect("result", 120.0))["samples"]
         finally:
             rt.close()
+    _fleet_report(results, got, warmup, setup_s)
 
+
+def _fleet_report(
+    results: list[dict[str, Any]], got: list[list[Any]], warmup: int, setup_s: float
+) -> None:
+    """What the fleet's publishers sent and its subscriber received: losses, gaps,
+    duplicates, order, lag and latency after the warm-up."""
     sent: dict[str, int] = {}
     lag_ms: list[float] = []
     errors = 0
