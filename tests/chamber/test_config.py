@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 from support import CHAMBER, examples
+from support.cli_run import write_config
 
 from chamber.cli import main as cli
 from chamber.config import ConfigError, load, parse
@@ -21,14 +22,10 @@ from chamber.config import ConfigError, load, parse
 # Example 3 of the thesis (3.35)-(3.38), a short scenario without noise.
 GOOD = examples.example3(u_limits=(-5.0, 5.0), duration=10.0, disturbance=(5.0, -0.1), noise=False)
 
-MIMO_MODEL = """\
-[model]
-num = [[[10.6], [-7.099]], [[-1.123], [23.66]]]
-den = [[[2.738, 1.0], [6.482, 1.0]], [[2.829, 1.0], [36.71, 1.0]]]
-delay = [[0.22, 0.13], [0.0, 1.86]]
-"""
-
+# GOOD's own [model] table, which the edits look for, and (5.38)'s 2x2 model, which some
+# put in its place.
 SISO_MODEL = "[model]\nnum = [1.0]\nden = [1.0, 1.0, 0.0]\ndelay = 4.0\n"
+MIMO_MODEL = examples.mimo_538_model()
 
 ALL = ("design", "check-config", "simulate")
 SCENARIO_USERS = ("check-config", "simulate")
@@ -299,12 +296,6 @@ CASES: list[tuple[str, Callable[[str], str], tuple[str, ...], tuple[str, ...]]] 
 ]
 
 
-def _write(tmp_path: Path, text: str, name: str = "loop.toml") -> Path:
-    p = tmp_path / name
-    p.write_text(text, encoding="utf-8")
-    return p
-
-
 def _args(command: str, cfg: Path, csv: Path) -> list[str]:
     if command == "design":
         return ["design", str(cfg), "--json"]
@@ -331,7 +322,7 @@ def test_bad_config_exit_2(
     needles: tuple[str, ...],
     commands: tuple[str, ...],
 ) -> None:
-    cfg = _write(tmp_path, edit(GOOD))
+    cfg = write_config(tmp_path, edit(GOOD))
     csv = tmp_path / "out.csv"
     for command in ALL:
         rc = cli.main(_args(command, cfg, csv))
@@ -346,7 +337,7 @@ def test_bad_config_exit_2(
 
 
 def test_good_config_passes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    cfg = _write(tmp_path, GOOD)
+    cfg = write_config(tmp_path, GOOD)
     assert cli.main(["check-config", str(cfg)]) == 0
     out = capsys.readouterr().out
     assert out.startswith(f"{cfg}: ok") and out.count("\n") == 1
@@ -394,7 +385,7 @@ def test_unreadable_file_exit_2(
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root reads a file whatever its mode")
 def test_unreadable_permissions_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    cfg = _write(tmp_path, GOOD)
+    cfg = write_config(tmp_path, GOOD)
     cfg.chmod(0)
     try:
         assert cli.main(["check-config", str(cfg)]) == 2
@@ -407,7 +398,7 @@ def test_unreadable_permissions_exit_2(tmp_path: Path, capsys: pytest.CaptureFix
 def test_csv_in_missing_directory_exit_2(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    cfg = _write(tmp_path, GOOD)
+    cfg = write_config(tmp_path, GOOD)
     csv = tmp_path / "no" / "such" / "out.csv"
     assert cli.main(["simulate", str(cfg), "--json", "--csv", str(csv)]) == 2
     cap = capsys.readouterr()
@@ -442,14 +433,14 @@ def _run(*args: str) -> subprocess.CompletedProcess[str]:
 
 
 def test_console_script_design_bad_file(tmp_path: Path) -> None:
-    cfg = _write(tmp_path, GOOD.replace("[0.87, 0.965]", "[0.87, 1.2]"))
+    cfg = write_config(tmp_path, GOOD.replace("[0.87, 0.965]", "[0.87, 1.2]"))
     p = _run("design", str(cfg), "--json")
     assert p.returncode == 2
     _assert_one_error_line(p.stderr, p.stdout, cfg, ("controller", "filter_poles"))
 
 
 def test_console_script_simulate_bad_file_writes_nothing(tmp_path: Path) -> None:
-    cfg = _write(tmp_path, GOOD.replace('type = "sdtc"', 'type = "no-such-law"'))
+    cfg = write_config(tmp_path, GOOD.replace('type = "sdtc"', 'type = "no-such-law"'))
     csv = tmp_path / "out.csv"
     p = _run("simulate", str(cfg), "--json", "--csv", str(csv))
     assert p.returncode == 2

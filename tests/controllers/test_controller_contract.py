@@ -50,6 +50,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+from support.designs import sdtc_design
+from support.examples import sampled_538
 
 from controllers import gpc, gpc_dtc, gpc_mr, sdtc
 from controllers.base import Controller, scalar_step
@@ -73,12 +75,8 @@ CHAMBER_343 = lti.DiscreteModel(
 # Thesis (3.35), example 3: e^(-4s)/(s(s + 1)), seconds, Ts = 0.2 s.
 EXAMPLE_3 = lti.DiscreteModel(((lti.sample_tf([1.0], [1.0, 1.0, 0.0], TS, 4.0),),), TS)
 # Thesis (5.38), minutes: the 2x2 chamber; P22 alone is its temperature channel.
-_C538 = (
-    (([10.6], [2.738, 1.0], 0.22), ([-7.099], [6.482, 1.0], 0.13)),
-    (([-1.123], [2.829, 1.0], 0.0), ([23.66], [36.71, 1.0], 1.86)),
-)
-_E538 = tuple(tuple(lti.sample_tf(n, d, TS, h) for n, d, h in row) for row in _C538)
-CHAMBER_538 = lti.DiscreteModel(_E538, TS)
+CHAMBER_538 = sampled_538(TS)
+_E538 = CHAMBER_538.elements
 CHAMBER_538_SWAPPED = lti.DiscreteModel(tuple((row[1], row[0]) for row in _E538), TS)
 P22 = lti.DiscreteModel(((_E538[1][1],),), TS)
 # Thesis (6.26), d1 read as 4 (docs/thesis-notes.md), one sample a minute (§6.5.1's figure):
@@ -116,20 +114,10 @@ GPC_DTC_EX3 = gpc_dtc.design(
 )
 
 
-def _design(g: lti.DiscreteTF, poles: list[float], filter_poles: list[float]) -> sdtc.SdtcDesign:
-    return sdtc.design(
-        g.num,
-        g.den,
-        g.delay,
-        closed_loop_poles=poles,
-        filter_den=sdtc.filter_denominator(filter_poles),
-    )
-
-
-SDTC_343 = _design(CHAMBER_343.element(), [0.9], [0.9, 0.95])  # (3.43)-(3.44)
-SDTC_EX3 = _design(EXAMPLE_3.element(), [0.9, 0.5, 0.3], [0.87, 0.965])  # SDTC_1, (3.37)
-SDTC_P11 = _design(_E538[0][0], [0.85, 0.5], [0.85, 0.9])
-SDTC_P22 = _design(_E538[1][1], [0.9, 0.5], [0.9, 0.95])
+SDTC_343 = sdtc_design(CHAMBER_343.element(), [0.9], [0.9, 0.95])  # (3.43)-(3.44)
+SDTC_EX3 = sdtc_design(EXAMPLE_3.element(), [0.9, 0.5, 0.3], [0.87, 0.965])  # SDTC_1, (3.37)
+SDTC_P11 = sdtc_design(_E538[0][0], [0.85, 0.5], [0.85, 0.9])
+SDTC_P22 = sdtc_design(_E538[1][1], [0.9, 0.5], [0.9, 0.95])
 
 
 # SIMC tunings (Skogestad 2003, tau_c = theta) for P22 and P11 of (5.38).

@@ -15,6 +15,8 @@ from collections.abc import Mapping
 
 import numpy as np
 import pytest
+from support.designs import sdtc_design
+from support.examples import sampled_538
 
 from controllers import sdtc
 from controllers.decentralized import Decentralized
@@ -23,32 +25,16 @@ from sim_plant import lti
 from sim_plant.plant import DelayedLinearPlant
 
 TS = 0.2
-CHAMBER = (
-    (([10.6], [2.738, 1.0], 0.22), ([-7.099], [6.482, 1.0], 0.13)),
-    (([-1.123], [2.829, 1.0], 0.0), ([23.66], [36.71, 1.0], 1.86)),
-)
-ELEMENTS = tuple(tuple(lti.sample_tf(n, d, TS, h) for n, d, h in row) for row in CHAMBER)
-MODEL = lti.DiscreteModel(ELEMENTS, TS)
+MODEL = sampled_538(TS)
+ELEMENTS = MODEL.elements
 # The same plant with its two inputs wired the other way round.
 SWAPPED = lti.DiscreteModel(tuple((row[1], row[0]) for row in ELEMENTS), TS)
 
 
-def design_loop(
-    g: lti.DiscreteTF, poles: list[float], filter_poles: list[float]
-) -> sdtc.SdtcDesign:
-    return sdtc.design(
-        g.num,
-        g.den,
-        g.delay,
-        closed_loop_poles=poles,
-        filter_den=sdtc.filter_denominator(filter_poles),
-    )
-
-
 # Loop 1 (2.7 min lag, 1 sample of dead time) a little faster than loop 2 (36.7 min, 9.3
 # samples); each first-order element with a fractional delay needs two set-point poles.
-D1 = design_loop(ELEMENTS[0][0], [0.85, 0.5], [0.85, 0.9])
-D2 = design_loop(ELEMENTS[1][1], [0.9, 0.5], [0.9, 0.95])
+D1 = sdtc_design(ELEMENTS[0][0], [0.85, 0.5], [0.85, 0.9])
+D2 = sdtc_design(ELEMENTS[1][1], [0.9, 0.5], [0.9, 0.95])
 
 
 def two_sdtcs(pairing: list[int] | None = None) -> Decentralized:

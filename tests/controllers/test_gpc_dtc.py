@@ -31,12 +31,13 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from decimal import Decimal
 from typing import Any
 
 import numpy as np
 import pytest
 import scipy.signal as sig
+from support.examples import sampled_538
+from support.printed import assert_printed
 
 from controllers import analysis, carima, gpc, gpc_dtc, poly
 from controllers.base import Controller
@@ -46,13 +47,6 @@ from sim_plant import lti
 from sim_plant.plant import DelayedLinearPlant
 
 Array = np.ndarray
-
-
-def assert_printed(value: float, printed: str) -> None:
-    """value rounds to the printed number: within half a unit of its last printed digit."""
-    exp = Decimal(printed).as_tuple().exponent
-    assert isinstance(exp, int)
-    assert abs(value - float(printed)) <= 0.5 * 10.0**exp * (1 + 1e-9), (value, printed)
 
 
 def sample(
@@ -71,13 +65,7 @@ def design(model: lti.DiscreteModel, **kw: object) -> gpc_dtc.GpcDtcDesign:
 
 TS = 0.2
 # (5.38), minutes: outputs humidity (%RH) and temperature (°C), inputs humidifier, heater.
-CHAMBER = sample(
-    (
-        ((10.6, [2.738, 1.0], 0.22), (-7.099, [6.482, 1.0], 0.13)),
-        ((-1.123, [2.829, 1.0], 0.0), (23.66, [36.71, 1.0], 1.86)),
-    ),
-    TS,
-)
+CHAMBER = sampled_538(TS)
 CHAMBER_TUNING = dict(horizon=[6, 10], lam=0.0, beta=[0.90, 0.90])
 EX1 = sample((((1.0, [1.0, -1.0], 1.0),),), 0.01)  # (5.32): e^(-s)/(s - 1)
 EX1_TUNING = dict(horizon=[250], lam=0.0, beta=[0.985])

@@ -9,11 +9,11 @@ says how. The figures (51, 53) are not in the text: their statements come from t
 from __future__ import annotations
 
 import json
-from decimal import Decimal
 from typing import Any
 
 import numpy as np
 import pytest
+from support.printed import assert_printed
 
 from controllers import gpc_mr
 from controllers.base import Controller
@@ -23,13 +23,6 @@ from sim_plant import lti
 from sim_plant.plant import DelayedLinearPlant
 
 Array = np.ndarray
-
-
-def assert_printed(value: float, printed: str) -> None:
-    """value rounds to the printed number: within half a unit of its last printed digit."""
-    exp = Decimal(printed).as_tuple().exponent
-    assert isinstance(exp, int)
-    assert abs(value - float(printed)) <= 0.5 * 10.0**exp * (1 + 1e-9), (value, printed)
 
 
 # (6.26), read with d1 = 4 (docs/thesis-notes.md: the exponent is illegible, 4 reproduces the

@@ -6,14 +6,14 @@ thesis garbles many formulas; where a printed number needed reading, the comment
 
 from __future__ import annotations
 
-from decimal import Decimal
-
 import numpy as np
 import pytest
 import scipy.signal as sig
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from numpy.polynomial import polynomial as P
+from support.examples import example3
+from support.printed import assert_printed, assert_printed_all
 
 from chamber.compose import app, scenarios
 from chamber.compose import simulation as simulate
@@ -22,19 +22,6 @@ from controllers import poly, sdtc
 from controllers.base import Controller
 from sim_plant import lti
 from sim_plant.plant import DelayedLinearPlant
-
-
-def assert_printed(value: float, printed: str) -> None:
-    """value rounds to the printed number: within half a unit of its last printed digit."""
-    exp = Decimal(printed).as_tuple().exponent
-    assert isinstance(exp, int)
-    assert abs(value - float(printed)) <= 0.5 * 10.0**exp * (1 + 1e-9), (value, printed)
-
-
-def assert_printed_all(values: np.ndarray, printed: list[str]) -> None:
-    assert len(values) == len(printed)
-    for v, p in zip(values, printed, strict=True):
-        assert_printed(float(v), p)
 
 
 def rel_close(values: np.ndarray, printed: list[float], rtol: float) -> None:
@@ -107,31 +94,6 @@ def test_example3_filters(poles: list[float], printed: list[str]) -> None:
     np.testing.assert_allclose(d.v_den, np.poly(poles), atol=1e-15)
 
 
-# Table 1, example 3: unit set-point step at 0 s, input disturbance -0.1 at 65 s, noise of
-# variance 0.001 from 120 s, 150 s at Ts = 0.2 s.
-EX3_TOML = """
-time_unit = "s"
-sample_time = 0.2
-[model]
-num = [1.0]
-den = [1.0, 1.0, 0.0]
-delay = 4.0
-[plant]
-num = [1.0]
-den = [1.0, 1.0, 0.0]
-delay = {plant_delay}
-[controller]
-type = "sdtc"
-closed_loop_poles = [0.9, 0.5, 0.3]
-filter_poles = {filter_poles}
-[scenario]
-duration = 150.0
-setpoint = [[0.0, 1.0]]
-input_disturbance = [[65.0, -0.1]]
-noise = {{ start = 120.0, variance = 0.001, seed = 1 }}
-"""
-
-
 @pytest.mark.parametrize(
     ("filter_poles", "plant_delay", "ise_table1"),
     [
@@ -144,7 +106,9 @@ noise = {{ start = 120.0, variance = 0.001, seed = 1 }}
 def test_table1_example3_ise(
     filter_poles: list[float], plant_delay: float, ise_table1: float
 ) -> None:
-    text = EX3_TOML.format(filter_poles=filter_poles, plant_delay=plant_delay)
+    # Table 1, example 3 (support.examples.example3): unit set-point step at 0 s, input
+    # disturbance -0.1 at 65 s, noise of variance 0.001 from 120 s, 150 s at Ts = 0.2 s.
+    text = example3(plant_delay=plant_delay, filter_poles=filter_poles)
     cfg = parse(text, "ex3.toml")
     built = app.build(cfg, "ex3.toml")
     res = simulate.run(built, scenarios.build_scenario(cfg, built, "ex3.toml"))

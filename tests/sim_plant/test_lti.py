@@ -7,11 +7,11 @@ against scipy.signal (cont2discrete, lsim, lfilter, dlsim), an independent route
 
 from __future__ import annotations
 
-from decimal import Decimal
-
 import numpy as np
 import pytest
 import scipy.signal as sig
+from support.examples import MINUTES, mimo_538_model
+from support.printed import assert_printed
 
 from chamber.compose import models
 from chamber.config import parse
@@ -19,14 +19,6 @@ from sim_plant import lti
 from sim_plant.plant import DelayedLinearPlant
 
 TS_CHAMBER = 0.2  # min, thesis §5 experiment and (3.43)
-
-
-def assert_printed(value: float, printed: str) -> None:
-    """value rounds to the printed number: within half a unit of its last printed digit."""
-    exp = Decimal(printed).as_tuple().exponent
-    assert isinstance(exp, int)
-    half_ulp = 0.5 * 10.0**exp
-    assert abs(value - float(printed)) <= half_ulp * (1 + 1e-9), (value, printed)
 
 
 def factor(g: lti.DiscreteTF) -> tuple[float, list[float], list[float], int]:
@@ -82,25 +74,9 @@ def test_chamber_539_from_538_sample_tf(ij: tuple[int, int]) -> None:
     _check_539(lti.sample_tf(num, den, TS_CHAMBER, delay), ij)
 
 
-CHAMBER_538_TOML = """
-time_unit = "min"
-sample_time = 0.2
-
-[model]   # (5.38)
-num = [[[10.6], [-7.099]], [[-1.123], [23.66]]]
-den = [[[2.738, 1.0], [6.482, 1.0]], [[2.829, 1.0], [36.71, 1.0]]]
-delay = [[0.22, 0.13], [0.0, 1.86]]
-
-[controller]
-type = "sdtc"
-closed_loop_poles = [0.9]
-filter_poles = [0.9]
-"""
-
-
 def test_chamber_539_from_538_mimo_config() -> None:
     # The same (5.39) through a MIMO [model] table and chamber.compose.models.sample_model.
-    cfg = parse(CHAMBER_538_TOML, "chamber538.toml")
+    cfg = parse(MINUTES + mimo_538_model() + _CTRL, "chamber538.toml")
     model = models.sample_model(cfg.model, cfg.sample_time, "chamber538.toml", "model")
     assert (model.n_outputs, model.n_inputs) == (2, 2)
     assert model.ts == TS_CHAMBER

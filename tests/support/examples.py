@@ -11,12 +11,15 @@ them stay in the tests that check them).
   and heater.
 
 Each returns TOML text; a test appends the tables it needs ([plant], [limits] ...) or
-edits one key with ``support.cli_run.edit_once``.
+edits one key with ``support.cli_run.edit_once``. (5.38) is also here as numbers
+(``TABLE_538``) and sampled (``sampled_538``), for the tests that take a model directly.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+
+from sim_plant import lti
 
 SECONDS = 'time_unit = "s"\nsample_time = {ts}\n'
 MINUTES = 'time_unit = "min"\nsample_time = 0.2\n'
@@ -71,15 +74,30 @@ def p22_model(delay: float = 1.86, table: str = "model") -> str:
     return f"[{table}]\nnum = [23.66]\nden = [36.71, 1.0]\ndelay = {delay!r}\n"
 
 
+# (5.38), minutes: (num, den, delay) of each element, by output (humidity, temperature) and
+# input (humidifier, heater).
+TABLE_538 = (
+    (([10.6], [2.738, 1.0], 0.22), ([-7.099], [6.482, 1.0], 0.13)),
+    (([-1.123], [2.829, 1.0], 0.0), ([23.66], [36.71, 1.0], 1.86)),
+)
+
+
+def sampled_538(ts: float = 0.2) -> lti.DiscreteModel:
+    """(5.38) sampled exactly (zero-order hold, fractional delays) every ``ts`` minutes."""
+    rows = tuple(tuple(lti.sample_tf(n, d, ts, h) for n, d, h in row) for row in TABLE_538)
+    return lti.DiscreteModel(rows, ts)
+
+
+def _nested(part: int) -> str:
+    """TABLE_538's nums (0) or dens (1) as one TOML array, by output and input."""
+    rows = ("[" + ", ".join(_list(e[part]) for e in row) + "]" for row in TABLE_538)
+    return "[" + ", ".join(rows) + "]"
+
+
 def mimo_538_model(
-    delays: Sequence[Sequence[float]] = ((0.22, 0.13), (0.0, 1.86)),
+    delays: Sequence[Sequence[float]] = tuple(tuple(e[2] for e in row) for row in TABLE_538),
     table: str = "model",
 ) -> str:
     """(5.38), 2x2: humidity and temperature by humidifier and heater, minutes."""
     rows = ", ".join(_list(row) for row in delays)
-    return (
-        f"[{table}]\n"
-        "num = [[[10.6], [-7.099]], [[-1.123], [23.66]]]\n"
-        "den = [[[2.738, 1.0], [6.482, 1.0]], [[2.829, 1.0], [36.71, 1.0]]]\n"
-        f"delay = [{rows}]\n"
-    )
+    return f"[{table}]\nnum = {_nested(0)}\nden = {_nested(1)}\ndelay = [{rows}]\n"

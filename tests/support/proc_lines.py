@@ -1,6 +1,6 @@
-"""Subprocesses of the tests: `chamber` started as the service runs it (``chamber_process``),
-and a subprocess's stdout lines, read on a thread, so that a test can wait for them with a
-timeout (``ProcLines``)."""
+"""Subprocesses of the tests: `chamber` started as the service runs it (``chamber_process``;
+any other command so, ``piped_process``), and a subprocess's stdout lines, read on a
+thread, so that a test can wait for them with a timeout (``ProcLines``)."""
 
 from __future__ import annotations
 
@@ -24,12 +24,12 @@ def service_env() -> dict[str, str]:
 
 
 @contextlib.contextmanager
-def chamber_process(*args: str, timeout_s: float = 20.0) -> Iterator[subprocess.Popen[str]]:
-    """`chamber ARGS` from the repository root, stdout and stderr piped as text, in
+def piped_process(*cmd: str, timeout_s: float = 20.0) -> Iterator[subprocess.Popen[str]]:
+    """``CMD`` from the repository root, stdout and stderr piped as text, in
     ``service_env()``; on the way out killed if it still runs, reaped (within
     ``timeout_s``) and its pipes closed."""
     proc = subprocess.Popen(
-        [CHAMBER, *args],
+        list(cmd),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -45,6 +45,13 @@ def chamber_process(*args: str, timeout_s: float = 20.0) -> Iterator[subprocess.
         for stream in (proc.stdout, proc.stderr):
             if stream is not None:
                 stream.close()
+
+
+def chamber_process(
+    *args: str, timeout_s: float = 20.0
+) -> contextlib.AbstractContextManager[subprocess.Popen[str]]:
+    """`chamber ARGS` as ``piped_process`` runs a command."""
+    return piped_process(CHAMBER, *args, timeout_s=timeout_s)
 
 
 class ProcLines:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-import socket
 import threading
 from collections.abc import Iterator
 from typing import Any
@@ -22,6 +21,7 @@ import zenoh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from support import DEPLOY
+from support.net import free_endpoint
 
 from chamber.compose import app, scenarios
 from chamber.compose import drivers as hardware
@@ -332,9 +332,7 @@ def test_fuzzed_payloads_never_crash_and_refusals_change_nothing(
 
 @pytest.fixture(scope="module")
 def wired(running: Running) -> Iterator[tuple[Running, ZenohSink, zenoh.Session]]:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    endpoint = free_endpoint()
     sink = ZenohSink(META, listen=[endpoint], command_handler=running.loop.command)
     sink.open()
     client = zenoh_session.open_session(mode="client", connect=[endpoint])

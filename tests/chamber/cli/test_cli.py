@@ -5,14 +5,16 @@ from __future__ import annotations
 import csv
 import json
 import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 from numpy.polynomial import polynomial as P
+from support import CHAMBER, examples
 from support.array_only import array_only
+from support.cli_run import write_config
+from support.fault_rig import Hold
 
 from chamber.cli import main as cli
 from chamber.compose import app, scenarios
@@ -21,46 +23,19 @@ from chamber.config import parse
 from sim_plant import lti
 from sim_plant.plant import DelayedLinearPlant
 
-CHAMBER = str(Path(sys.executable).with_name("chamber"))
-
 # The thermal chamber of §3.5: designed on (3.42)-(3.44), driven on the temperature channel
 # of (5.38); heater duty 0..1, minutes.
-CHAMBER_TOML = """\
-time_unit = "min"
-sample_time = 0.2
-
-[model]
-num = [0.6]
-den = [1.0, 0.0]
-delay = 2.0
-
-[plant]
-num = [23.66]
-den = [36.71, 1.0]
-delay = 1.86
-
-[controller]
-type = "sdtc"
-closed_loop_poles = [0.9]
-filter_poles = [0.9, 0.95]
-u_min = 0.0
-u_max = 1.0
-
-[scenario]
-duration = 60.0
-setpoint = [[0.0, 0.0], [1.0, 12.0], [10.1, 5.3]]
-input_disturbance = [[30.0, -0.15], [40.0, 0.0]]
-noise = { start = 45.0, variance = 0.0004, seed = 7 }
-"""
+CHAMBER_TOML = (
+    examples.chamber_342()
+    + "u_min = 0.0\nu_max = 1.0\n"
+    + examples.p22_model(table="plant")
+    + "[scenario]\nduration = 60.0\nsetpoint = [[0.0, 0.0], [1.0, 12.0], [10.1, 5.3]]\n"
+    + "input_disturbance = [[30.0, -0.15], [40.0, 0.0]]\n"
+    + "noise = { start = 45.0, variance = 0.0004, seed = 7 }\n"
+)
 
 SDTC_KEYS = {"type", "delay_steps", "model", "f1", "f2", "kr", "v", "s"}
 METRIC_KEYS = {"ise", "iae", "u_tv", "u_var_noise", "y_peak", "stable", "ticks"}
-
-
-def _write(tmp_path: Path, text: str, name: str = "loop.toml") -> Path:
-    p = tmp_path / name
-    p.write_text(text, encoding="utf-8")
-    return p
 
 
 def _main_json(capsys: pytest.CaptureFixture[str], *args: str) -> Any:
@@ -91,7 +66,7 @@ def test_design_json_keys_and_conventions(
     text = CHAMBER_TOML.replace("delay = 2.0", f"delay = {plant_delay}")
     if plant_delay != 2.0:  # a fractional model delay adds a numerator coefficient
         text = text.replace("closed_loop_poles = [0.9]", "closed_loop_poles = [0.9, 0.7]")
-    out = _main_json(capsys, "design", str(_write(tmp_path, text)), "--json")
+    out = _main_json(capsys, "design", str(write_config(tmp_path, text)), "--json")
     assert set(out) == SDTC_KEYS
     assert out["type"] == "sdtc"
     assert isinstance(out["delay_steps"], int) and not isinstance(out["delay_steps"], bool)
@@ -129,7 +104,7 @@ def test_design_json_keys_and_conventions(
 
 
 def test_design_text_output(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert cli.main(["design", str(_write(tmp_path, CHAMBER_TOML))]) == 0
+    assert cli.main(["design", str(write_config(tmp_path, CHAMBER_TOML))]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert {line.split(":", 1)[0] for line in lines} == SDTC_KEYS
 
@@ -155,7 +130,7 @@ def _metrics_from_csv(
 
 
 def test_simulate_json_and_csv_agree(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    cfg = _write(tmp_path, CHAMBER_TOML)
+    cfg = write_config(tmp_path, CHAMBER_TOML)
     out_csv = tmp_path / "run.csv"
     out = _main_json(capsys, "simulate", str(cfg), "--json", "--csv", str(out_csv))
     assert set(out) == METRIC_KEYS
@@ -215,7 +190,7 @@ def test_ticks(
     )
     out_csv = tmp_path / "o.csv"
     out = _main_json(
-        capsys, "simulate", str(_write(tmp_path, text)), "--json", "--csv", str(out_csv)
+        capsys, "simulate", str(write_config(tmp_path, text)), "--json", "--csv", str(out_csv)
     )
     assert out["ticks"] == round(duration / ts) + 1 == ticks
     assert _read_csv(out_csv)[1].shape[0] == ticks
@@ -224,7 +199,9 @@ def test_ticks(
 
 def test_noise_is_seeded(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     def run(seed: int, name: str) -> tuple[dict[str, Any], str, np.ndarray]:
-        cfg = _write(tmp_path, CHAMBER_TOML.replace("seed = 7", f"seed = {seed}"), f"{name}.toml")
+        cfg = write_config(
+            tmp_path, CHAMBER_TOML.replace("seed = 7", f"seed = {seed}"), f"{name}.toml"
+        )
         out_csv = tmp_path / f"{name}.csv"
         out = _main_json(capsys, "simulate", str(cfg), "--json", "--csv", str(out_csv))
         return out, out_csv.read_text(encoding="utf-8"), _read_csv(out_csv)[1]
@@ -256,42 +233,12 @@ def test_fast_siso_path_equals_array_path() -> None:
 # ------------------------------------------------------------------------------- MIMO
 
 
-def _chamber_538() -> lti.DiscreteModel:
-    # (5.38), minutes, Ts = 0.2 min: outputs humidity, temperature; inputs humidifier, heater.
-    spec = [
-        [([10.6], [2.738, 1.0], 0.22), ([-7.099], [6.482, 1.0], 0.13)],
-        [([-1.123], [2.829, 1.0], 0.0), ([23.66], [36.71, 1.0], 1.86)],
-    ]
-    rows = tuple(tuple(lti.sample_tf(n, d, 0.2, h) for n, d, h in row) for row in spec)
-    return lti.DiscreteModel(rows, 0.2)
-
-
-class _HoldController:
-    """A fixed input: enough to drive the MIMO loop through simulate.run."""
-
-    def __init__(self, u: np.ndarray, ts: float) -> None:
-        self.u, self.ts = u, ts
-
-    def reset(self, y0: np.ndarray, u0: np.ndarray) -> None:
-        pass
-
-    def step(self, r: np.ndarray, y: np.ndarray, u_applied: np.ndarray) -> np.ndarray:
-        return self.u.copy()
-
-    def snapshot(self) -> dict[str, float]:
-        return {}
-
-    def requested(self) -> np.ndarray:
-        return self.u.copy()
-
-    def prediction(self) -> np.ndarray | None:
-        return None
-
-
 def test_mimo_csv_header_and_rows(tmp_path: Path) -> None:
-    model = _chamber_538()
+    # (5.38), minutes, Ts = 0.2 min: outputs humidity, temperature; inputs humidifier, heater;
+    # a fixed input is enough to drive the MIMO loop through simulate.run.
+    model = examples.sampled_538(0.2)
     built = app.Built(
-        _HoldController(np.array([0.5, 1.2]), 0.2),
+        Hold([0.5, 1.2], 0.2),
         {},
         model,
         model,
@@ -363,7 +310,7 @@ def test_write_csv_round_trips_exactly(tmp_path: Path) -> None:
 
 
 def test_console_script_design_and_simulate(tmp_path: Path) -> None:
-    cfg = _write(tmp_path, CHAMBER_TOML)
+    cfg = write_config(tmp_path, CHAMBER_TOML)
     p = subprocess.run(
         [CHAMBER, "design", str(cfg), "--json"], capture_output=True, text=True, timeout=60
     )

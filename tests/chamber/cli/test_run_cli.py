@@ -5,18 +5,16 @@ Every test here is bounded (a few seconds at most, with timeouts) and marked rea
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
-import sys
 import time
 from importlib import resources
 from pathlib import Path
 
 import pytest
-from support.proc_lines import ProcLines
+from support import CHAMBER
+from support.proc_lines import ProcLines, chamber_process
 
-CHAMBER = str(Path(sys.executable).with_name("chamber"))
 TIMEOUT_S = 30.0
 
 pytestmark = pytest.mark.realtime
@@ -79,14 +77,7 @@ def test_run_id_flag_names_the_log(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_signal_stops_the_demo_cleanly(sig: signal.Signals) -> None:
-    proc = subprocess.Popen(
-        [CHAMBER, "demo", "--speed", "5"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
-    try:
+    with chamber_process("demo", "--speed", "5") as proc:
         lines = ProcLines(proc)
         # Tick 0 runs at once; the next is 2.4 s away (12 s of chamber time at 5x).
         before = lines.until_line(lambda line: line.strip().startswith("0.0 "), timeout=TIMEOUT_S)
@@ -98,10 +89,6 @@ def test_signal_stops_the_demo_cleanly(sig: signal.Signals) -> None:
         after = lines.rest(timeout=5.0)
         assert proc.stderr is not None
         err = proc.stderr.read()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
     assert rc == 0, err
     assert elapsed < 2.0
     assert after == []  # nothing printed after the signal

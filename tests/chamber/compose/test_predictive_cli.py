@@ -10,23 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 from support import DEPLOY
+from support.examples import MINUTES, mimo_538_model, p22_model
 
 from chamber.cli import main as cli
 
 # The chamber's temperature alone, P22 of (5.38), minutes; the plant at rest at 20.7 °C.
-SISO_HEAD = """
-time_unit = "min"
-sample_time = 0.2
-[model]
-num = [23.66]
-den = [36.71, 1.0]
-delay = 1.86
-[plant]
-num = [23.66]
-den = [36.71, 1.0]
-delay = 1.86
-y0 = 20.7
-"""
+SISO_HEAD = MINUTES + p22_model() + p22_model(table="plant") + "y0 = 20.7\n"
 
 GPC_LIMITED = (
     SISO_HEAD
@@ -196,18 +185,15 @@ setpoint = [[0.0, 0.0], [1.0, 4.0]]
 input_disturbance = [[80.0, [-0.03, 0.0]]]
 """
 
-MIMO_MODEL = """
-time_unit = "min"
-sample_time = 0.2
-[model]
-num = [[[10.6], [-7.099]], [[-1.123], [23.66]]]
-den = [[[2.738, 1.0], [6.482, 1.0]], [[2.829, 1.0], [36.71, 1.0]]]
-delay = [[0.22, 0.13], [0.0, 1.86]]
-[scenario]
+MIMO_MODEL = (
+    MINUTES
+    + mimo_538_model()
+    + """[scenario]
 duration = 450.0
 setpoint = [[0.0, [0.0, 0.0]], [1.0, [5.0, 0.0]], [40.0, [5.0, 3.0]]]
 input_disturbance = [[90.0, [0.0, -0.03]]]
 """
+)
 
 CONTROLLERS = {
     "gpc": 'type = "gpc"\nhorizon = 20\ncontrol_horizon = 3\nlambda = 0.5\n',

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from support.examples import example3
 
 from chamber.cli.main import load_default
 from chamber.compose import app, scenarios
@@ -35,28 +36,7 @@ Vec = np.ndarray
 
 # Thesis example 3, (3.35): an integrating second-order plant with 20 % more dead time than
 # modelled, time in seconds, a disturbance at 65 s, limits that the set-point step hits.
-EXAMPLE3 = """
-time_unit = "s"
-sample_time = 0.2
-[model]
-num = [1.0]
-den = [1.0, 1.0, 0.0]
-delay = 4.0
-[plant]
-num = [1.0]
-den = [1.0, 1.0, 0.0]
-delay = 4.8
-[controller]
-type = "sdtc"
-closed_loop_poles = [0.9, 0.5, 0.3]
-filter_poles = [0.87, 0.965]
-u_min = -0.6
-u_max = 0.6
-[scenario]
-duration = 150.0
-setpoint = [[0.0, 1.0]]
-input_disturbance = [[65.0, -0.1]]
-"""
+EXAMPLE3 = example3(plant_delay=4.8, u_limits=(-0.6, 0.6), noise=False)
 
 
 def _no_noise(cfg: LoopConfig) -> LoopConfig:

@@ -3,12 +3,12 @@ their port pointed at an emulated device on a pseudo-terminal."""
 
 from __future__ import annotations
 
-import argparse
 import io
 
 import numpy as np
 import pytest
 from support import DEPLOY
+from support.service_run import run_args
 
 from chamber.config import parse
 from chamber.runtime.clock import ScaledClock
@@ -27,9 +27,8 @@ def _config(name: str, port: str, old_port: str) -> str:
 
 def _run(text: str, duration: float, speed: float) -> tuple[int, list[str], str]:
     cfg = parse(text, "<test>")
-    args = argparse.Namespace(speed=None, duration=duration, id=None, log_dir=None)
     out, err = io.StringIO(), io.StringIO()
-    rc = service.run(cfg, "<test>", args, clock=ScaledClock(speed), out=out, err=err)
+    rc = service.run(cfg, "<test>", run_args(duration), clock=ScaledClock(speed), out=out, err=err)
     return rc, out.getvalue().splitlines(), err.getvalue()
 
 

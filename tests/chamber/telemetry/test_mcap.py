@@ -10,7 +10,6 @@ process on the wall clock (bounded, marked realtime).
 from __future__ import annotations
 
 import json
-import os
 import re
 import shutil
 import signal
@@ -26,9 +25,9 @@ import pytest
 from google.protobuf import descriptor_pb2
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
-from support import DEPLOY, ROOT
+from support import CHAMBER, DEPLOY, ROOT
 from support.disk import DiskFile
-from support.proc_lines import ProcLines
+from support.proc_lines import ProcLines, piped_process
 from support.telemetry_run import chamber_meta, record
 
 from chamber.cli import main as cli
@@ -45,7 +44,6 @@ from chamber.telemetry.mcap.reader import iter_records
 from chamber.telemetry.mcap.writer import McapSink
 
 BIN = Path(sys.executable).parent
-CHAMBER = str(BIN / "chamber")
 RERUN = str(BIN / "rerun") if (BIN / "rerun").exists() else shutil.which("rerun")
 TIMEOUT_S = 30.0
 
@@ -587,15 +585,7 @@ comp.loop.run()
 
 def _kill_after(cmd: list[str], ready: Callable[[list[str]], bool], run_s: float) -> list[str]:
     """Start cmd, wait until ready(lines) and run_s more seconds, SIGKILL it; all its lines."""
-    proc = subprocess.Popen(
-        cmd,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        cwd=ROOT,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
-    try:
+    with piped_process(*cmd) as proc:
         lines = ProcLines(proc)
         got = lines.collect(ready, TIMEOUT_S)
         assert ready(got), (got, proc.poll())
@@ -605,13 +595,6 @@ def _kill_after(cmd: list[str], ready: Callable[[list[str]], bool], run_s: float
         proc.send_signal(signal.SIGKILL)
         assert proc.wait(timeout=5.0) == -signal.SIGKILL
         got += lines.rest(timeout=5.0)  # what it printed before it died
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        for stream in (proc.stdout, proc.stderr):
-            if stream is not None:
-                stream.close()
     return got
 
 

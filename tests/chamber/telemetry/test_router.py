@@ -7,11 +7,9 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
-import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +19,8 @@ import numpy as np
 import pytest
 import zenoh
 from support import ROOT
+from support.net import free_endpoint, free_port, taken_port
+from support.polling import wait_for
 
 from chamber.cli import cmd
 from chamber.config import ConfigError
@@ -32,24 +32,8 @@ from chamber.telemetry.zenoh import session as zenoh_session
 from chamber.telemetry.zenoh.sink import ZenohSink
 
 EXAMPLE = ROOT / "deploy" / "zenoh" / "router.toml"
-WAIT_S = 5.0
 
 META = records.Meta("lab1", "s", 1.0, ("temperature",), ("heater",), ("°C",))
-
-
-def free_endpoint() -> str:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
-
-
-def wait_for(predicate: Callable[[], bool], timeout_s: float = WAIT_S) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True
 
 
 def tick(k: int) -> Tick:
@@ -246,10 +230,8 @@ def test_the_example_config_parses() -> None:
 
 
 def test_the_router_cannot_start_on_a_port_in_use(tmp_path: Path) -> None:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as taken:
-        taken.bind(("127.0.0.1", 0))
-        taken.listen()
-        endpoint = f"tcp/127.0.0.1:{taken.getsockname()[1]}"
+    with taken_port() as port:
+        endpoint = f"tcp/127.0.0.1:{port}"
         cfg = router.load(write_lab(tmp_path, endpoint))
         with pytest.raises(ConfigError, match=r"cannot start the router: .*in use"):
             router.Router(cfg).start()
@@ -530,9 +512,7 @@ def _write_pki(d: Path) -> None:
 
 
 def _check_mutual_tls(d: Path) -> None:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        endpoint = f"tls/127.0.0.1:{s.getsockname()[1]}"
+    endpoint = f"tls/127.0.0.1:{free_port()}"
     (d / "router.toml").write_text(
         f'listen = ["{endpoint}"]\n'
         '[users]\nalice = "op-pw"\nlab1 = "svc-pw"\n'

@@ -9,12 +9,11 @@ from __future__ import annotations
 import json
 import math
 import os
-import socket
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +21,8 @@ import numpy as np
 import pytest
 import zenoh
 from support import ROOT
+from support.net import free_endpoint, taken_port
+from support.polling import WAIT_S, wait_for
 
 from chamber.cli import cmd
 from chamber.config import TelemetrySection
@@ -31,28 +32,6 @@ from chamber.telemetry import records
 from chamber.telemetry.bus import Bus, Item
 from chamber.telemetry.zenoh import session as zenoh_session
 from chamber.telemetry.zenoh.sink import COMMAND_QUEUE, ZenohSink
-
-WAIT_S = 5.0
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def free_endpoint() -> str:
-    return f"tcp/127.0.0.1:{free_port()}"
-
-
-def wait_for(predicate: Callable[[], bool], timeout_s: float = WAIT_S) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True
-
 
 META = records.Meta(
     chamber_id="zt",
@@ -560,10 +539,8 @@ def test_a_sink_left_open_does_not_keep_the_process_alive() -> None:
 
 @pytest.mark.realtime
 def test_a_port_in_use_leaves_the_service_running_without_zenoh(recorder: Recorder) -> None:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as taken:
-        taken.bind(("127.0.0.1", 0))
-        taken.listen()
-        ep = f"tcp/127.0.0.1:{taken.getsockname()[1]}"
+    with taken_port() as port:
+        ep = f"tcp/127.0.0.1:{port}"
         sink = ZenohSink(META, listen=[ep], command_handler=recorder)
         bus = Bus([sink])
         bus.start()  # the sink's open fails: counted, not raised

@@ -8,32 +8,28 @@ exactly what was published.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import subprocess
-import sys
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
 import zenoh
 from rerun.chunk import RrdReader
+from support import CHAMBER
+from support.net import free_endpoint, free_port
+from support.proc_lines import chamber_process
 from support.rrd import Rrd, plant_ns, read_rrd
 from support.telemetry_run import WALL0, Run
 
 from chamber.telemetry import records
 from chamber.telemetry.zenoh.sink import ZenohSink
-from chamber.ui.viewer import free_port
 
-CHAMBER = str(Path(sys.executable).with_name("chamber"))
 PROC_TIMEOUT_S = 60.0
-
-
-def _nowhere() -> str:
-    """An endpoint where no service listens."""
-    return f"tcp/127.0.0.1:{free_port()}"
 
 
 class Publisher:
@@ -88,19 +84,17 @@ class Publisher:
         self.session.close()
 
 
-def _dashboard(chamber_id: str, endpoint: str, out: Path, duration_s: float) -> tuple[Any, str]:
+@contextlib.contextmanager
+def _dashboard(
+    chamber_id: str, endpoint: str, out: Path, duration_s: float
+) -> Iterator[tuple[subprocess.Popen[str], str]]:
     """``chamber dashboard`` as a process, and the line it says it is subscribed with."""
     argv = ["dashboard", "--chamber", chamber_id, "--connect", endpoint, "--save", str(out)]
-    proc = subprocess.Popen(
-        [CHAMBER, *argv, "--duration", str(duration_s)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    assert proc.stderr is not None
-    ready = proc.stderr.readline()
-    assert f"subscribed to chamber/{chamber_id}/**" in ready, ready
-    return proc, ready
+    with chamber_process(*argv, "--duration", str(duration_s), timeout_s=PROC_TIMEOUT_S) as proc:
+        assert proc.stderr is not None
+        ready = proc.stderr.readline()
+        assert f"subscribed to chamber/{chamber_id}/**" in ready, ready
+        yield proc, ready
 
 
 def _saved(proc: subprocess.Popen[str], out: Path) -> Rrd:
@@ -123,10 +117,10 @@ def test_chamber_dashboard_saves_what_it_received(run: Run, tmp_path: Path) -> N
     pub = Publisher(run, "X")
     out = tmp_path / "out.rrd"
     try:
-        proc, ready = _dashboard("X", f"tcp/127.0.0.1:{pub.port}", out, 3.0)
-        assert "no config" not in ready  # it asked for the config and got it
-        pub.start()  # publish once the dashboard is subscribed
-        rrd = _saved(proc, out)
+        with _dashboard("X", f"tcp/127.0.0.1:{pub.port}", out, 3.0) as (proc, ready):
+            assert "no config" not in ready  # it asked for the config and got it
+            pub.start()  # publish once the dashboard is subscribed
+            rrd = _saved(proc, out)
     finally:
         pub.close()
     sent = {s["k"]: s for s in pub.sent}
@@ -150,17 +144,17 @@ def test_chamber_dashboard_reads_the_zenoh_sink(run: Run, tmp_path: Path) -> Non
     out = tmp_path / "sink.rrd"
     sent: dict[int, tuple[float, float]] = {}
     try:
-        proc, ready = _dashboard("Z", f"tcp/127.0.0.1:{port}", out, 3.0)
-        assert "no config" not in ready
-        for what, i in run.order[:400]:
-            if proc.poll() is not None:
-                break
-            sink.write(run.item(what, i))
-            if what == "tick":
-                tick = run.ticks[i]
-                sent[tick.k] = (tick.t, float(tick.y[0]))
-                time.sleep(0.005)
-        rrd = _saved(proc, out)
+        with _dashboard("Z", f"tcp/127.0.0.1:{port}", out, 3.0) as (proc, ready):
+            assert "no config" not in ready
+            for what, i in run.order[:400]:
+                if proc.poll() is not None:
+                    break
+                sink.write(run.item(what, i))
+                if what == "tick":
+                    tick = run.ticks[i]
+                    sent[tick.k] = (tick.t, float(tick.y[0]))
+                    time.sleep(0.005)
+            rrd = _saved(proc, out)
     finally:
         sink.close()
     _expect_measured(rrd, sent, run)
@@ -169,7 +163,7 @@ def test_chamber_dashboard_reads_the_zenoh_sink(run: Run, tmp_path: Path) -> Non
 
 def test_chamber_dashboard_without_a_service_still_writes_a_recording(tmp_path: Path) -> None:
     out = tmp_path / "empty.rrd"
-    argv = ["dashboard", "--chamber", "nobody", "--connect", _nowhere(), "--duration", "0.5"]
+    argv = ["dashboard", "--chamber", "nobody", "--connect", free_endpoint(), "--duration", "0.5"]
     res = subprocess.run(
         [CHAMBER, *argv, "--save", str(out)],
         capture_output=True,
@@ -197,13 +191,10 @@ def test_chamber_dashboard_refuses_a_missing_directory(tmp_path: Path) -> None:
 
 def test_stop_on_sigterm_ends_a_live_dashboard(run: Run, tmp_path: Path) -> None:
     out = tmp_path / "term.rrd"
-    proc = subprocess.Popen(
-        [CHAMBER, "dashboard", "--chamber", "Y", "--connect", _nowhere(), "--save", str(out)],
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    assert proc.stderr is not None
-    assert "subscribed" in proc.stderr.readline()
-    proc.terminate()
-    assert proc.wait(timeout=PROC_TIMEOUT_S) == 0
+    argv = ["dashboard", "--chamber", "Y", "--connect", free_endpoint(), "--save", str(out)]
+    with chamber_process(*argv, timeout_s=PROC_TIMEOUT_S) as proc:
+        assert proc.stderr is not None
+        assert "subscribed" in proc.stderr.readline()
+        proc.terminate()
+        assert proc.wait(timeout=PROC_TIMEOUT_S) == 0
     assert RrdReader(out).recordings()

@@ -8,10 +8,10 @@ that is no log, or none at all, is refused before anything is written.
 from __future__ import annotations
 
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from support import CHAMBER
 from support.rrd import expect_series, plant_ns, read_rrd
 from support.telemetry_run import Run
 
@@ -20,7 +20,6 @@ from chamber.telemetry import records
 from chamber.telemetry.mcap.reader import iter_records
 from chamber.telemetry.mcap.writer import McapSink
 
-CHAMBER = str(Path(sys.executable).with_name("chamber"))
 PROC_TIMEOUT_S = 60.0
 
 
