@@ -16,6 +16,7 @@ from collections.abc import Callable
 import numpy as np
 
 from bench import common, design, gpc, loop, telemetry
+from controllers import fsa_dtc
 
 
 def per_call_ns(fn: Callable[[], object], calls: int = 20000, warmup: int = 2000) -> list[float]:
@@ -72,6 +73,53 @@ def bench_step() -> None:
             f"median {med:6.3f}  p99 {p99:6.3f}   {med / pid_med:4.2f}x the PID call "
             f"(target <= 1.5x)"
         )
+    for label, law in _fsa_laws():
+        r = np.array([1.0])
+        y = np.array([0.5])
+        u = np.array([0.3])
+
+        def fsa_call(
+            law: fsa_dtc.FsaDtc = law, r: np.ndarray = r, y: np.ndarray = y, u: np.ndarray = u
+        ) -> object:
+            return law.step(r, y, u)
+
+        def fsa_call1(law: fsa_dtc.FsaDtc = law) -> object:
+            return law.step1(1.0, 0.5, 0.3)
+
+        med, p99 = stats_us(per_call_ns(fsa_call))
+        med1, p991 = stats_us(per_call_ns(fsa_call1))
+        print(
+            f"  {label:33s}  median {med:6.3f}  p99 {p99:6.3f}   step1 {med1:6.3f}  "
+            f"p99 {p991:6.3f}  (target < 10)"
+        )
+
+
+def _fsa_laws() -> list[tuple[str, fsa_dtc.FsaDtc]]:
+    """Chapter 4's laws on their thesis plants: benchmark case 1 (4.34) sampled at
+    Ts = 0.05 s (d = 10, poles exp(-6 Ts), exp(-9 Ts), V's double pole exp(-2 Ts), on the
+    output), and the NICU's printed (4.44) (d = 31, K = [-2.87, 231.04], V's double pole
+    0.98), with the Artstein predictor on the same."""
+    from scipy.signal import cont2discrete
+
+    ts = 0.05
+    a = np.array([[0.0, 1.0], [-9.0, 3.0]])
+    b = np.array([[0.0], [1.0]])
+    c = np.array([[1.0, 0.0]])
+    ad, bd, *_ = cont2discrete((a, b, c, np.zeros((1, 1))), ts, method="zoh")
+    poles = [float(np.exp(-6 * ts)), float(np.exp(-9 * ts))]
+    case1 = fsa_dtc.design(
+        ad, bd, c, 10, ts, closed_loop_poles=poles, filter_poles=[float(np.exp(-2 * ts))] * 2
+    )
+    nicu_ad = np.array([[0.97781, 0.19777], [-0.00023, 0.99997]])
+    nicu_bd = np.array([[5.5e-6], [5.54e-5]])
+    k = [-2.87, 231.04]
+    nicu = fsa_dtc.design(nicu_ad, nicu_bd, c, 31, 0.2, k=k, filter_poles=[0.98, 0.98])
+    artstein = fsa_dtc.design_artstein(nicu_ad, nicu_bd, c, 31, 0.2, k=k)
+    return [
+        ("FSA-DTC step, case 1, d = 10", fsa_dtc.FsaDtc(case1)),
+        ("FSA-DTC step, NICU, d = 31", fsa_dtc.FsaDtc(nicu, 0.0, 100.0)),
+        ("Artstein step, NICU, d = 31", fsa_dtc.FsaDtc(artstein, 0.0, 100.0)),
+    ]
 
 
 def bench_sim() -> None:

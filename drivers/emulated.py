@@ -9,6 +9,9 @@ a ``read`` at t_(k+1) is therefore exactly one step of ``chamber simulate``:
     y_(k+1) = plant(u_k + q_k),   u_k = clamp(request_k)
 
 and a skipped tick simply holds the input over two samples, as a real actuator would.
+An unmatched disturbance (``unmatched``: w at a time, entering the plant's state by its
+Bw) is held over each sample the same way: the sample from t_k receives w in force at
+t_k, as in ``chamber simulate``.
 
 Measurement noise, when given, is added to the true output at every ``read``.
 """
@@ -38,6 +41,7 @@ class EmulatedDriver:
         disturbance: Callable[[float], Vec] | None = None,
         noise: MeasurementNoise | None = None,
         u_safe: Vec | None = None,
+        unmatched: Callable[[float], Vec] | None = None,
     ) -> None:
         if actuators.u_min.size != plant.n_inputs:
             raise ValueError(
@@ -46,7 +50,10 @@ class EmulatedDriver:
             )
         self.plant = plant
         self.actuators = actuators
+        if unmatched is not None and plant.n_unmatched == 0:
+            raise ValueError("an unmatched disturbance needs a plant with its input (bw)")
         self.disturbance = disturbance
+        self.unmatched = unmatched
         self.noise = noise
         # The safe value is "off": 0 where the range allows it, else the end nearest 0
         # (the lower end for a heater whose range starts above 0).
@@ -127,7 +134,10 @@ class EmulatedDriver:
             u = self._u
             if self.disturbance is not None:
                 u = u + self.disturbance(plant.k * ts)
-            plant.advance(u)
+            if self.unmatched is None:
+                plant.advance(u)
+            else:
+                plant.advance(u, self.unmatched(plant.k * ts))
 
 
 __all__ = ["EmulatedDriver"]

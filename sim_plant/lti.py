@@ -21,6 +21,21 @@ and the element's transfer function is C (zI - Phi)^-1 (Gamma_b + Gamma_a z^-1) 
 A fractional delay therefore shows as one extra numerator coefficient, as in the
 thesis's (5.39).
 
+A sampled state-space model also keeps its matrices (``StateSpace``) in the whole-delay
+form x_(k+1) = Ad x_k + Bd u_(k-d), y_k = C x_k that the state-space laws are designed
+on. With a fractional delay the input held from the period before is one more state per
+input, the augmented form
+
+    [x; u_(k-d-1)]_(k+1) = [[Phi, Gamma_a], [0, 0]] [x; u_(k-d-1)]_k + [Gamma_b; I] u_(k-d)
+    y_k                  = [C, 0] [x; u_(k-d-1)]_k
+
+A discrete state space (``sample_dss``) is taken as it is: Ad = A, Bd = B.
+
+An unmatched disturbance w enters the state, x_(k+1) = Ad x_k + Bd u_(k-d) + Bw w_k, held
+over each period like the input but without its delay: a continuous Bw is sampled with
+the zero-order hold, Bw = int_0^Ts e^(A s) ds bw (``sample_unmatched``). Its path to the
+output is a delay-free element C (zI - Phi)^-1 Bw per output.
+
 This module is shared by ``controllers`` (design) and ``sim_plant`` (simulation); it
 depends on numpy and scipy only.
 """
@@ -80,11 +95,33 @@ class DiscreteTF:
 
 
 @dataclass(frozen=True)
+class StateSpace:
+    """A sampled state space with one whole input delay (see the module docstring):
+    x_(k+1) = ad x_k + bd u_(k-delay), y_k = c x_k.
+
+    ``held`` counts the states added for a fractional delay (the inputs of the period
+    before, one per input; 0 for a whole delay and for a discrete model).
+    """
+
+    ad: Array
+    bd: Array
+    c: Array
+    delay: int
+    held: int = 0
+
+    @property
+    def n_states(self) -> int:
+        return int(self.ad.shape[0])
+
+
+@dataclass(frozen=True)
 class DiscreteModel:
-    """A sampled p x m plant: one DiscreteTF per (output, input) pair."""
+    """A sampled p x m plant: one DiscreteTF per (output, input) pair; for a state-space
+    model also its matrices (``state_space``), None for a transfer function."""
 
     elements: tuple[tuple[DiscreteTF, ...], ...]
     ts: float
+    state_space: StateSpace | None = None
 
     def __post_init__(self) -> None:
         rows = self.elements
@@ -206,14 +243,7 @@ def _ss_element_tf(phi: Array, gamma: Array, c_row: Array) -> tuple[Array, Array
     return num, den
 
 
-def sample_ss(
-    a: Array | Sequence[Sequence[float]],
-    b: Array | Sequence[Sequence[float]],
-    c: Array | Sequence[Sequence[float]],
-    ts: float,
-    delay: float,
-) -> DiscreteModel:
-    """Sample a continuous state-space model with one input delay into element TFs."""
+def _checked(a: object, b: object, c: object) -> tuple[Array, Array, Array]:
     a = np.atleast_2d(np.asarray(a, dtype=float))
     b = np.asarray(b, dtype=float)
     if b.ndim == 1:
@@ -224,20 +254,91 @@ def sample_ss(
     n = a.shape[0]
     if a.shape != (n, n) or b.shape[0] != n or c.shape[1] != n:
         raise ValueError(f"inconsistent shapes: a {a.shape}, b {b.shape}, c {c.shape}")
-    phi, gb, ga, d = sample_state_space(a, b, ts, delay)
+    return a, b, c
+
+
+def _elements(
+    phi: Array, gb: Array, ga: Array | None, c: Array, d: int
+) -> tuple[tuple[DiscreteTF, ...], ...]:
+    """C_i (zI - Phi)^-1 (gb_j + ga_j z^-1) z^-d for every output i and input j."""
+    n = phi.shape[0]
     rows = []
     for i in range(c.shape[0]):
         row = []
-        for j in range(b.shape[1]):
+        for j in range(gb.shape[1]):
             nb, den = _ss_element_tf(phi, gb[:, j], c[i])
-            na, _ = _ss_element_tf(phi, ga[:, j], c[i])
             num = np.zeros(n + 2)
             num[: n + 1] += nb
-            num[1:] += na
+            if ga is not None:
+                na, _ = _ss_element_tf(phi, ga[:, j], c[i])
+                num[1:] += na
             num, den = minreal(num, den)
             row.append(DiscreteTF(num, den, d))
         rows.append(tuple(row))
-    return DiscreteModel(tuple(rows), ts)
+    return tuple(rows)
+
+
+def _whole_delay_form(phi: Array, gb: Array, ga: Array, c: Array, d: int) -> StateSpace:
+    """The StateSpace of a sampled model: augmented by the held inputs when ga != 0."""
+    if not np.any(ga):
+        return StateSpace(phi, gb, c, d)
+    n, m = gb.shape
+    ad = np.zeros((n + m, n + m))
+    ad[:n, :n] = phi
+    ad[:n, n:] = ga
+    bd = np.vstack([gb, np.eye(m)])
+    ca = np.hstack([c, np.zeros((c.shape[0], m))])
+    return StateSpace(ad, bd, ca, d, held=m)
+
+
+def sample_ss(
+    a: Array | Sequence[Sequence[float]],
+    b: Array | Sequence[Sequence[float]],
+    c: Array | Sequence[Sequence[float]],
+    ts: float,
+    delay: float,
+) -> DiscreteModel:
+    """Sample a continuous state-space model with one input delay into element TFs (and
+    its whole-delay state space, ``DiscreteModel.state_space``)."""
+    a, b, c = _checked(a, b, c)
+    phi, gb, ga, d = sample_state_space(a, b, ts, delay)
+    ss = _whole_delay_form(phi, gb, ga, c, d)
+    return DiscreteModel(_elements(phi, gb, ga, c, d), ts, ss)
+
+
+def sample_dss(
+    a: Array | Sequence[Sequence[float]],
+    b: Array | Sequence[Sequence[float]],
+    c: Array | Sequence[Sequence[float]],
+    ts: float,
+    delay_steps: int,
+) -> DiscreteModel:
+    """A discrete state space x_(k+1) = a x_k + b u_(k-d), y_k = c x_k, sample time ts:
+    its element TFs C (zI - a)^-1 b z^-d and itself as the state space."""
+    a, b, c = _checked(a, b, c)
+    if delay_steps < 0 or delay_steps != int(delay_steps):
+        raise ValueError("delay_steps must be a whole number of samples >= 0")
+    d = int(delay_steps)
+    return DiscreteModel(_elements(a, b, None, c, d), ts, StateSpace(a, b, c, d))
+
+
+def sample_unmatched(
+    a: Array | Sequence[Sequence[float]],
+    bw: Array | Sequence[Sequence[float]],
+    c: Array | Sequence[Sequence[float]],
+    ts: float,
+    *,
+    discrete: bool,
+) -> DiscreteModel:
+    """The path of an unmatched disturbance w to the outputs: C (zI - Phi)^-1 Bw per
+    output and disturbance, without delay (module docstring). ``bw`` is n x q; for a
+    continuous model (``discrete`` false) it is sampled with the zero-order hold."""
+    a, bw, c = _checked(a, bw, c)
+    if discrete:
+        phi, gw = a, bw
+    else:
+        phi, gw = _integral_expm(a, bw, ts)
+    return DiscreteModel(_elements(phi, gw, None, c, 0), ts)
 
 
 def sample_tf(

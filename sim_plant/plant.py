@@ -8,6 +8,12 @@ and y_i = y0_i + sum_j y_ij. The plant starts at rest; ``advance(u)`` holds u ov
 sample period (ZOH), so the output read after it is y_(k+1), which depends on inputs up
 to u_k only. Continuous models reach here already sampled exactly (sim_plant.lti), so
 the simulation is exact at the sampling instants for any delay.
+
+An unmatched disturbance w (x_(k+1) = Ad x_k + Bd u_(k-d) + Bw w_k) is one more set of
+delay-free elements, the path C (zI - Ad)^-1 Bw of w to each output
+(``sim_plant.lti.sample_unmatched``), given as ``unmatched``: ``advance(u, w)`` holds w
+over the period like u, and its elements' outputs add to y. Without w the plant computes
+exactly what it computes without ``unmatched``.
 """
 
 from __future__ import annotations
@@ -56,7 +62,12 @@ class _Element:
 class DelayedLinearPlant:
     """A p x m delayed linear plant around the rest output y0."""
 
-    def __init__(self, model: DiscreteModel, y0: Sequence[float] | Array | None = None) -> None:
+    def __init__(
+        self,
+        model: DiscreteModel,
+        y0: Sequence[float] | Array | None = None,
+        unmatched: DiscreteModel | None = None,
+    ) -> None:
         self.model = model
         self.ts = model.ts
         self.n_outputs = model.n_outputs
@@ -65,12 +76,23 @@ class DelayedLinearPlant:
         if y0a.size != self.n_outputs:
             raise ValueError(f"y0 needs {self.n_outputs} values, got {y0a.size}")
         self.y0 = y0a
-        self._elements = [[_Element(e) for e in row] for row in model.elements]
-        self._y = y0a.copy()
-        self.k = 0
+        if unmatched is not None and unmatched.n_outputs != self.n_outputs:
+            raise ValueError(
+                f"the unmatched disturbance reaches {unmatched.n_outputs} output(s), the "
+                f"plant has {self.n_outputs}"
+            )
+        self.unmatched = unmatched
+        self.reset()
+
+    @property
+    def n_unmatched(self) -> int:
+        """How many unmatched disturbances the plant takes (0 without ``unmatched``)."""
+        return 0 if self.unmatched is None else self.unmatched.n_inputs
 
     def reset(self) -> None:
         self._elements = [[_Element(e) for e in row] for row in self.model.elements]
+        w = self.unmatched
+        self._w_elements = [] if w is None else [[_Element(e) for e in row] for row in w.elements]
         self._y = self.y0.copy()
         self.k = 0
 
@@ -89,8 +111,22 @@ class DelayedLinearPlant:
         self.k += 1
         return float(y)
 
-    def advance(self, u: Sequence[float] | Array) -> Array:
-        """Hold u over [t_k, t_(k+1)); returns y_(k+1)."""
+    def advance1w(self, u: float, w: float) -> float:
+        """``advance1`` with an unmatched disturbance w held over the period (one output,
+        one input, one disturbance): the same arithmetic as ``advance(u, w)``."""
+        if not self._w_elements:
+            raise ValueError("the plant has no unmatched disturbance input (bw)")
+        y = self.y0[0] + self._elements[0][0].advance(u)
+        y += self._w_elements[0][0].advance(w)
+        self._y[0] = y
+        self.k += 1
+        return float(y)
+
+    def advance(
+        self, u: Sequence[float] | Array, w: Sequence[float] | Array | None = None
+    ) -> Array:
+        """Hold u (and the unmatched disturbance w, when given) over [t_k, t_(k+1));
+        returns y_(k+1)."""
         ua = [float(x) for x in np.asarray(u, dtype=float).reshape(-1)]
         if len(ua) != self.n_inputs:
             raise ValueError(f"plant takes {self.n_inputs} inputs, got {len(ua)}")
@@ -100,9 +136,23 @@ class DelayedLinearPlant:
             for j, el in enumerate(row):
                 acc += el.advance(ua[j])
             y[i] += acc
+        if w is not None:
+            self._advance_unmatched(y, w)
         self._y = y
         self.k += 1
         return y.copy()
+
+    def _advance_unmatched(self, y: Array, w: Sequence[float] | Array) -> None:
+        wa = [float(x) for x in np.asarray(w, dtype=float).reshape(-1)]
+        if len(wa) != self.n_unmatched:
+            raise ValueError(
+                f"plant takes {self.n_unmatched} unmatched disturbance(s), got {len(wa)}"
+            )
+        for i, row in enumerate(self._w_elements):
+            acc = 0.0
+            for j, el in enumerate(row):
+                acc += el.advance(wa[j])
+            y[i] += acc
 
 
 class Actuators:

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from chamber.compose.control import build_controller, per_input
-from chamber.compose.models import model_delay_key, sample_model
+from chamber.compose.models import model_delay_key, sample_model, sample_unmatched
 from chamber.config import (
     ConfigError,
     LoopConfig,
@@ -35,6 +35,8 @@ class Built:
     u_min: Array
     u_max: Array
     y0: Array
+    # The path of the plant's unmatched disturbance to its outputs ([plant] bw), or None.
+    plant_unmatched: lti.DiscreteModel | None = None
 
 
 def build(cfg: LoopConfig, source: str) -> Built:
@@ -58,7 +60,9 @@ def build(cfg: LoopConfig, source: str) -> Built:
     )
     y0_raw = cfg.true_plant.y0
     y0 = per_input(y0_raw, model.n_outputs, 0.0, "plant.y0", source, "output")
-    return Built(ctrl, info, model, plant_model, u_min, u_max, y0)
+    where = "plant" if cfg.plant is not None else "model"
+    unmatched = sample_unmatched(cfg.true_plant, ts, source, where)
+    return Built(ctrl, info, model, plant_model, u_min, u_max, y0, unmatched)
 
 
 @dataclass(frozen=True)

@@ -17,18 +17,22 @@ import numpy as np
 
 from chamber.compose.models import DEFAULT_LIMITS
 from chamber.config import (
+    ArtsteinSection,
     ConfigError,
     ControllerSection,
     DecentralizedSection,
+    FsaDtcSection,
     GpcDtcSection,
     GpcMrSection,
     GpcSection,
+    KeyedError,
     LimitsSection,
     PidSection,
     PredictiveSection,
     SdtcSection,
+    StateFeedbackSection,
 )
-from controllers import analysis, carima, gpc, gpc_dtc, gpc_mr, pid, sdtc
+from controllers import analysis, carima, fsa_dtc, gpc, gpc_dtc, gpc_mr, pid, sdtc
 from controllers.base import Controller
 from controllers.decentralized import Decentralized
 from controllers.predictive import ConstrainedPredictive
@@ -70,7 +74,7 @@ def build_controller(
     The design's memory is estimated first and refused over ``limits.memory_mb``
     (``check_design_size``); ``key`` is where the section sits in the file
     (``controller``, ``controllers.NAME``) and ``delay_key`` the model's delay key, for
-    the message.
+    the message. A factory's ``KeyedError`` names a key inside the section.
     """
     m = model.n_inputs
     u_min = per_input(section.u_min, m, -math.inf, f"{key}.u_min", source)
@@ -84,6 +88,8 @@ def build_controller(
         # checked below, so the floating-point warnings would only repeat it.
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             ctrl, info = factory(section, model, ts, u_min, u_max)
+    except KeyedError as exc:
+        raise ConfigError(source, f"{key}.{exc.key}", str(exc)) from None
     except ValueError as exc:
         raise ConfigError(source, key, str(exc)) from None
     if not _all_finite(info):
@@ -107,6 +113,8 @@ def _all_finite(x: Any) -> bool:
         return bool(np.all(np.isfinite(x))) if x.dtype.kind in "fc" else True
     if isinstance(x, float | np.floating):
         return math.isfinite(float(x))
+    if isinstance(x, complex | np.complexfloating):
+        return math.isfinite(x.real) and math.isfinite(x.imag)
     return True
 
 
@@ -228,6 +236,80 @@ def _make_gpc_dtc(
         return gpc_dtc.GpcDtc(d, ts, u_min, u_max), dict(analysis.design_dict(d), constrained=False)
     info = dict(analysis.design_dict(d), constrained=True, constraints=_described(limits))
     return ConstrainedPredictive(gpc_dtc.qp_form(d), ts, limits), info
+
+
+def _state_space(model: lti.DiscreteModel, kind: str) -> lti.StateSpace:
+    """The sampled model's whole-delay state space (LoopConfig has checked it is one)."""
+    ss = model.state_space
+    if ss is None:
+        raise ValueError(f"{kind} needs a state-space [model] (a, b, c), not a transfer function")
+    return ss
+
+
+def _feedback(s: StateFeedbackSection, ss: lti.StateSpace) -> dict[str, Any]:
+    """``k`` or ``closed_loop_poles`` for the law, counted against the sampled states."""
+    n = ss.n_states
+    states = f"{n} states"
+    if ss.held:
+        states += (
+            f" ({n - ss.held} of the model and {ss.held} for the fraction of a sample in "
+            "its dead time: the input held from the period before)"
+        )
+    if s.k is not None:
+        if len(s.k) != n:
+            raise KeyedError("k", f"has {len(s.k)} entries; the sampled model has {states}")
+        return {"k": np.asarray(s.k, dtype=float), "closed_loop_poles": None}
+    poles = s.poles()
+    if len(poles) != n:
+        raise KeyedError(
+            "closed_loop_poles",
+            f"has {len(poles)} poles (a pair [re, im] counts two); the sampled model has {states}",
+        )
+    plain: list[complex] | list[float] = (
+        [p.real for p in poles] if all(p.imag == 0 for p in poles) else poles
+    )
+    return {"k": None, "closed_loop_poles": plain}
+
+
+def _make_fsa_dtc(
+    s: ControllerSection, model: lti.DiscreteModel, ts: float, u_min: Array, u_max: Array
+) -> tuple[Controller, dict[str, Any]]:
+    assert isinstance(s, FsaDtcSection) and s.filter_poles is not None
+    _require_siso(model, "fsa-dtc", "gpc-dtc")
+    ss = _state_space(model, "fsa-dtc")
+    w = s.reject_frequency
+    if w is not None and not w < math.pi / ts:
+        raise KeyedError(
+            "reject_frequency",
+            f"{w:g} rad per time unit is not below the Nyquist frequency pi / sample_time "
+            f"= {math.pi / ts:.6g}",
+        )
+    feedback = _feedback(s, ss)
+    d = fsa_dtc.design(
+        ss.ad.copy(),
+        ss.bd.copy(),
+        ss.c.copy(),
+        ss.delay,
+        ts,
+        **feedback,
+        filter_poles=list(s.filter_poles),
+        filter_on=s.filter_on,
+        reject_frequency=w,
+    )
+    ctrl = fsa_dtc.FsaDtc(d, u_min=float(u_min[0]), u_max=float(u_max[0]))
+    return ctrl, d.as_dict()
+
+
+def _make_artstein(
+    s: ControllerSection, model: lti.DiscreteModel, ts: float, u_min: Array, u_max: Array
+) -> tuple[Controller, dict[str, Any]]:
+    assert isinstance(s, ArtsteinSection)
+    _require_siso(model, "artstein", "gpc-dtc")
+    ss = _state_space(model, "artstein")
+    feedback = _feedback(s, ss)
+    d = fsa_dtc.design_artstein(ss.ad.copy(), ss.bd.copy(), ss.c.copy(), ss.delay, ts, **feedback)
+    ctrl = fsa_dtc.FsaDtc(d, u_min=float(u_min[0]), u_max=float(u_max[0]))
+    return ctrl, d.as_dict()
 
 
 def _qpper_input(
@@ -456,6 +538,14 @@ def _size_gpc_mr(s: ControllerSection, model: lti.DiscreteModel) -> tuple[int, s
     return _driver(size([e.delay for e in row]), size([0] * len(row)))
 
 
+def _size_fsa_dtc(s: ControllerSection, model: lti.DiscreteModel) -> tuple[int, str | None]:
+    # fsa-dtc and artstein (no filter): the predictor grows with the delay.
+    assert isinstance(s, StateFeedbackSection)
+    ss = _state_space(model, s.type)
+    order = len(s.filter_poles or []) if isinstance(s, FsaDtcSection) else 0
+    return fsa_dtc.design_bytes(ss.n_states, ss.delay, order), None
+
+
 def _size_decentralized(s: ControllerSection, model: lti.DiscreteModel) -> tuple[int, str | None]:
     # The loops' designs are all kept: their sizes add up; the largest names the key.
     assert isinstance(s, DecentralizedSection)
@@ -495,4 +585,6 @@ CONTROLLERS: dict[str, ControllerType] = {
     "gpc": ControllerType(_make_gpc, _size_gpc),
     "gpc-dtc": ControllerType(_make_gpc_dtc, _size_gpc_dtc),
     "gpc-mr": ControllerType(_make_gpc_mr, _size_gpc_mr),
+    "fsa-dtc": ControllerType(_make_fsa_dtc, _size_fsa_dtc),
+    "artstein": ControllerType(_make_artstein, _size_fsa_dtc),
 }

@@ -85,12 +85,14 @@ def reconnect_policy(cfg: LoopConfig, backoff_cap: float = math.inf) -> Reconnec
 
 
 def _emulated(c: Composed) -> Driver:
+    sc = c.scenario
     return EmulatedDriver(
         scenarios.make_plant(c.built),
         Actuators(c.parts.physical_min, c.parts.physical_max),
-        disturbance=None if c.scenario is None else c.scenario.disturbance.at,
-        noise=None if c.scenario is None else c.scenario.make_noise(),
+        disturbance=None if sc is None else sc.disturbance.at,
+        noise=None if sc is None else sc.make_noise(),
         u_safe=c.parts.u_safe,
+        unmatched=None if sc is None or sc.unmatched is None else sc.unmatched.at,
     )
 
 

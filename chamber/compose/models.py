@@ -1,5 +1,8 @@
 """Sampled models from [model] and [plant]: dead times checked against
-[limits] delay_samples, then exact zero-order-hold sampling (sim_plant.lti)."""
+[limits] delay_samples, then exact zero-order-hold sampling (sim_plant.lti). A state-space
+section also keeps its matrices in the whole-delay form (``DiscreteModel.state_space``);
+a discrete one (``domain = "z"``) is taken as it is. ``sample_unmatched`` is the path of
+the plant's unmatched disturbance (its ``bw``) to the outputs."""
 
 from __future__ import annotations
 
@@ -29,8 +32,13 @@ def check_delays(section: ModelSection, ts: float, limit: int, source: str, key:
     samples, delay / Ts (delay_steps for a discrete model), and a typo there (1e300, or a
     sample time in the wrong unit) would otherwise surface as an allocation failure.
     """
+    discrete = section.domain == "z"
     if section.is_state_space:
-        cells: list[tuple[str, float]] = [("delay", float(section.delay or 0.0))]
+        cells: list[tuple[str, float]] = [
+            ("delay_steps", float(section.delay_steps or 0))
+            if discrete
+            else ("delay", float(section.delay or 0.0))
+        ]
     else:
         try:
             _, _, delay = section.matrix()
@@ -45,7 +53,6 @@ def check_delays(section: ModelSection, ts: float, limit: int, source: str, key:
             for i, row in enumerate(delay)
             for j, x in enumerate(row)
         ]
-    discrete = not section.is_state_space and section.domain == "z"
     for name, value in cells:
         samples = value if discrete else value / ts
         if samples >= limit:
@@ -74,6 +81,9 @@ def sample_model(
     try:
         if section.is_state_space:
             assert section.a is not None and section.b is not None and section.c is not None
+            if section.domain == "z":
+                steps = int(section.delay_steps or 0)
+                return lti.sample_dss(section.a, section.b, section.c, ts, steps)
             return lti.sample_ss(section.a, section.b, section.c, ts, float(section.delay or 0.0))
         num, den, delay = section.matrix()
         rows = []
@@ -94,6 +104,23 @@ def sample_model(
         raise ConfigError(source, key, str(exc)) from None
 
 
+def sample_unmatched(
+    section: ModelSection, ts: float, source: str, key: str
+) -> lti.DiscreteModel | None:
+    """The path of the section's unmatched disturbance to its outputs (``bw``, sampled
+    with the zero-order hold for a continuous model, without the input's delay), or None
+    without ``bw``."""
+    if section.bw is None:
+        return None
+    assert section.a is not None and section.c is not None
+    try:
+        return lti.sample_unmatched(
+            section.a, section.bw, section.c, ts, discrete=section.domain == "z"
+        )
+    except ValueError as exc:
+        raise ConfigError(source, f"{key}.bw", str(exc)) from None
+
+
 def _discrete_element(num: Sequence[float], den: Sequence[float], delay: int) -> lti.DiscreteTF:
     n = np.asarray(num, dtype=float)
     if n.size and n[0] != 0.0:
@@ -110,6 +137,4 @@ def _discrete_element(num: Sequence[float], den: Sequence[float], delay: int) ->
 
 def model_delay_key(cfg: LoopConfig) -> str:
     """The [model] key holding its dead time: delay, or delay_steps for a discrete model."""
-    section = cfg.model
-    discrete = not section.is_state_space and section.domain == "z"
-    return "model.delay_steps" if discrete else "model.delay"
+    return "model.delay_steps" if cfg.model.domain == "z" else "model.delay"

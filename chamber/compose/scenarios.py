@@ -1,5 +1,5 @@
-"""[scenario] as schedules: the set-point and input-disturbance signals, the seeded
-measurement noise, and the emulated plant they drive."""
+"""[scenario] as schedules: the set-point, input-disturbance and unmatched-disturbance
+signals, the seeded measurement noise, and the emulated plant they drive."""
 
 from __future__ import annotations
 
@@ -79,6 +79,8 @@ class Scenario:
     setpoint: Schedule
     disturbance: Schedule
     noise_spec: NoiseSpec | None
+    # w of the plant's unmatched disturbance (it enters by [plant] bw), or None.
+    unmatched: Schedule | None = None
 
     def make_noise(self) -> MeasurementNoise | None:
         """A fresh seeded noise source: every run of a scenario sees the same noise."""
@@ -98,7 +100,19 @@ def build_scenario(cfg: LoopConfig, built: Built, source: str) -> Scenario:
     noise = None
     if sc.noise is not None:
         noise = NoiseSpec(p, sc.noise.variance, sc.noise.start, sc.noise.seed)
-    scenario = Scenario(sc.duration, sp, q, noise)
+    w = None
+    if sc.unmatched_disturbance:
+        path = built.plant_unmatched
+        if path is None:  # LoopConfig refuses this at load; a Built made otherwise may not
+            raise ConfigError(source, "scenario.unmatched_disturbance", "needs [plant] bw")
+        w = schedule(
+            sc.unmatched_disturbance,
+            path.n_inputs,
+            np.zeros(path.n_inputs),
+            source,
+            "scenario.unmatched_disturbance",
+        )
+    scenario = Scenario(sc.duration, sp, q, noise, w)
     # Its simulation must fit limits (ticks, memory_mb), whichever command builds it, so
     # that check-config and run refuse what simulate would. (chamber.compose.simulation builds on
     # this module, hence the import here.)
@@ -109,4 +123,4 @@ def build_scenario(cfg: LoopConfig, built: Built, source: str) -> Scenario:
 
 
 def make_plant(built: Built) -> DelayedLinearPlant:
-    return DelayedLinearPlant(built.plant_model, built.y0)
+    return DelayedLinearPlant(built.plant_model, built.y0, built.plant_unmatched)

@@ -4,7 +4,9 @@ At step k = 0..K (K = round(duration / Ts), t_k = k·Ts):
     ym_k = y_k + n_k                      noise from noise.start on
     r_k  = last set-point with time <= t_k
     u_k  = sat(controller(r_k, ym_k))     told u_(k-1), the input applied last step
-    the plant receives u_k + q_k over [t_k, t_(k+1)), q_k the input disturbance at t_k
+    the plant receives u_k + q_k over [t_k, t_(k+1)), q_k the input disturbance at t_k,
+    and w_k, the unmatched disturbance at t_k, by its bw (x_(k+1) = Ad x_k + Bd u_(k-d)
+    + Bw w_k), when the scenario has one
 
 The run is made in chunks of ``CHUNK`` ticks (``chunks``): the chunk's set-points,
 disturbances and noise are computed, the loop runs over it, and whoever consumes the chunk
@@ -114,8 +116,14 @@ def memory_bytes(
 
 
 def plant_taps(built: Built) -> int:
-    """The plant's input and output histories over every element: delay + orders."""
-    return sum(e.delay + e.num.size + e.den.size for row in built.plant_model.elements for e in row)
+    """The plant's input and output histories over every element (the unmatched
+    disturbance's path included): delay + orders."""
+    models = [built.plant_model]
+    if built.plant_unmatched is not None:
+        models.append(built.plant_unmatched)
+    return sum(
+        e.delay + e.num.size + e.den.size for mod in models for row in mod.elements for e in row
+    )
 
 
 def check(
@@ -183,6 +191,7 @@ def chunks(built: Built, scenario: Scenario, size: int = CHUNK) -> Iterator[Chun
         t = np.arange(start, stop) * ts
         r = scenario.setpoint.at_many(t)
         q = scenario.disturbance.at_many(t)
+        w = None if scenario.unmatched is None else scenario.unmatched.at_many(t)
         nz = noise.block(t) if noise is not None else np.zeros((t.size, p))
         y = np.empty((t.size, p))
         u = np.empty((t.size, m))
@@ -202,12 +211,13 @@ def chunks(built: Built, scenario: Scenario, size: int = CHUNK) -> Iterator[Chun
                 q[:, 0].tolist(),
                 y,
                 u,
+                None if w is None else w[:, 0].tolist(),
             )
         else:
             for k in range(t.size):
                 yk = plant.output()
                 uk = np.minimum(np.maximum(ctrl.step(r[k], yk + nz[k], u_prev), u_min), u_max)
-                plant.advance(uk + q[k])
+                plant.advance(uk + q[k], None if w is None else w[k])
                 y[k], u[k] = yk, uk
                 u_prev = uk
         yield Chunk(start, t, r, y, y + nz, u, q)
@@ -256,24 +266,36 @@ def _run_siso(
     q: list[float],
     y_out: Array,
     u_out: Array,
+    w: list[float] | None = None,
 ) -> float:
     """The loop of ``chunks`` on plain floats for one input and one output; returns the
-    input applied last, for the next chunk.
+    input applied last, for the next chunk. ``w``: the unmatched disturbance of each
+    tick, when the scenario has one.
 
     Same operations in the same order as the array loop, so the results are identical
     (tests check it); about ten times faster, which matters for long scenarios.
     """
-    advance = plant.advance1
     y = float(plant.output()[0])
     ys: list[float] = []
     us: list[float] = []
-    for k in range(len(r)):
-        u = step1(r[k], y + noise[k], u_prev)
-        u = u_max if u > u_max else (u_min if u < u_min else u)
-        ys.append(y)
-        us.append(u)
-        y = advance(u + q[k])
-        u_prev = u
+    if w is None:
+        advance = plant.advance1
+        for k in range(len(r)):
+            u = step1(r[k], y + noise[k], u_prev)
+            u = u_max if u > u_max else (u_min if u < u_min else u)
+            ys.append(y)
+            us.append(u)
+            y = advance(u + q[k])
+            u_prev = u
+    else:
+        advance_w = plant.advance1w
+        for k in range(len(r)):
+            u = step1(r[k], y + noise[k], u_prev)
+            u = u_max if u > u_max else (u_min if u < u_min else u)
+            ys.append(y)
+            us.append(u)
+            y = advance_w(u + q[k], w[k])
+            u_prev = u
     y_out[:, 0] = ys
     u_out[:, 0] = us
     return u_prev

@@ -15,11 +15,16 @@ key of another type is refused naming the types it belongs to, and an unknown ty
         GpcSection            §2.2.2: lambda
         GpcDtcSection         chapter 5: lambda, beta, keep_pole_radius or keep_poles
         GpcMrSection          chapter 6: q, r1, r2, u2_ref
+      StateFeedbackSection  k or closed_loop_poles (a state feedback of the sampled model)
+        FsaDtcSection         chapter 4: filter_poles, filter_on, tracked, reject_frequency
+        ArtsteinSection       §2.1.2: the predictor feedback alone
 
 Each checks what it can on its own numbers; what needs the sampled model (how many poles,
 how many values per output) is checked by the composition layer when it designs the
 controller (``chamber.compose.control``). Times (the PID's ``ti`` and ``td``) are in the file's
-``time_unit``.
+``time_unit``, and so is the FSA-DTC's ``reject_frequency`` (rad per time unit). That the
+state-space types have a state-space, one-input one-output ``[model]`` is checked by
+``LoopConfig`` (chamber/config/loop.py), which sees both tables.
 """
 
 from __future__ import annotations
@@ -54,6 +59,10 @@ def complex_poles(spec: KeptPoles | None) -> list[complex]:
         else:
             out.append(complex(k))
     return out
+
+
+#: The controller types designed on a state-space [model] (chamber/config/loop.py).
+STATE_SPACE_TYPES = ("fsa-dtc", "artstein")
 
 
 class ControllerBase(TypedSection):
@@ -154,6 +163,11 @@ class DecentralizedSection(ControllerBase):
         for k, loop in enumerate(self.loops):
             if isinstance(loop, DecentralizedSection):
                 raise ValueError(f"loops[{k}]: a loop is a SISO controller, not decentralized")
+            if loop.type in STATE_SPACE_TYPES:
+                raise ValueError(
+                    f"loops[{k}]: {loop.type} needs a state-space model, and a loop is "
+                    "designed on one transfer-function element"
+                )
             if loop.u_min is not None or loop.u_max is not None:
                 raise ValueError(
                     f"loops[{k}]: set u_min and u_max on [controller]; each loop takes "
@@ -303,9 +317,83 @@ class GpcMrSection(PredictiveSection):
         return self
 
 
+class StateFeedbackSection(ControllerBase):
+    """The keys of the state-space laws (controllers/fsa_dtc.py): the state feedback of
+    the sampled model, either the gain ``k`` (u = -K x + ...) or the discrete poles of
+    Ad - Bd K (``closed_loop_poles``: a number a real pole, ``[re, im]`` a complex pole and
+    its conjugate). How many values the model's states need is checked when it is
+    designed."""
+
+    k: Annotated[list[Num], Field(min_length=1, max_length=MAX_ORDER + MAX_CHANNELS)] | None = None
+    closed_loop_poles: KeptPoles | None = None
+
+    def _check_feedback(self) -> None:
+        if (self.k is None) == (self.closed_loop_poles is None):
+            raise ValueError(f"{self.type} needs exactly one of k and closed_loop_poles")
+        if self.closed_loop_poles is not None:
+            if not self.closed_loop_poles:
+                raise KeyedError("closed_loop_poles", "needs at least one pole")
+            if any(not abs(p) < 1 for p in self.poles()):
+                raise KeyedError(
+                    "closed_loop_poles", "every pole must lie inside the unit circle (|p| < 1)"
+                )
+
+    def poles(self) -> list[complex]:
+        """``closed_loop_poles`` as complex numbers, each pair as both of its poles."""
+        return complex_poles(self.closed_loop_poles)
+
+
+class FsaDtcSection(StateFeedbackSection):
+    """The state-space dead-time compensator with its filter V(z), chapter 4
+    (controllers/fsa_dtc.py). ``filter_on = "state"`` (every state measured) is refused
+    until the loop can carry n measured channels for one tracked set-point."""
+
+    type: Literal["fsa-dtc"]
+    filter_poles: Annotated[list[Num], Field(min_length=1, max_length=MAX_ORDER)] | None = None
+    filter_on: Literal["output", "state"] = "output"
+    tracked: Annotated[list[Num], Field(min_length=1, max_length=MAX_ORDER)] | None = None
+    reject_frequency: Num | None = None  # rad per time unit, (4.20)
+
+    @model_validator(mode="after")
+    def _fsa(self) -> FsaDtcSection:
+        self._check_feedback()
+        if self.filter_poles is None:
+            raise ValueError("fsa-dtc needs filter_poles = [...], the poles of V(z)")
+        if any(not -1 < p < 1 for p in self.filter_poles):
+            raise KeyedError("filter_poles", "every pole must lie in (-1, 1)")
+        if self.filter_on == "state":
+            raise KeyedError(
+                "filter_on",
+                "'state' (every state measured) is not available from the config yet; use 'output'",
+            )
+        if self.tracked is not None:
+            raise KeyedError("tracked", "is for filter_on = 'state' (every state measured)")
+        if self.reject_frequency is not None and not self.reject_frequency > 0:
+            raise KeyedError("reject_frequency", "must be positive (rad per time unit)")
+        return self
+
+
+class ArtsteinSection(StateFeedbackSection):
+    """Artstein's predictor feedback, §2.1.2 (controllers/fsa_dtc.py): u = -K x̂(k+d)."""
+
+    type: Literal["artstein"]
+
+    @model_validator(mode="after")
+    def _artstein(self) -> ArtsteinSection:
+        self._check_feedback()
+        return self
+
+
 #: Every controller type's model, in the order messages list the types.
 AnyController = (
-    SdtcSection | PidSection | DecentralizedSection | GpcSection | GpcDtcSection | GpcMrSection
+    SdtcSection
+    | PidSection
+    | DecentralizedSection
+    | GpcSection
+    | GpcDtcSection
+    | GpcMrSection
+    | FsaDtcSection
+    | ArtsteinSection
 )
 #: ``{type: model}``.
 CONTROLLER_SECTIONS = family_of(AnyController)
@@ -334,16 +422,20 @@ DecentralizedSection.model_rebuild()
 __all__ = [
     "CONTROLLER_SECTIONS",
     "CONTROLLER_TYPES",
+    "STATE_SPACE_TYPES",
     "AnyController",
+    "ArtsteinSection",
     "ControllerBase",
     "ControllerSection",
     "DecentralizedSection",
     "FilterComplex",
+    "FsaDtcSection",
     "GpcDtcSection",
     "GpcMrSection",
     "GpcSection",
     "PidSection",
     "PredictiveSection",
     "SdtcSection",
+    "StateFeedbackSection",
     "complex_poles",
 ]

@@ -6,8 +6,10 @@ refuses such a file alike: the per-channel lists and counts against the model's 
 and inputs, the names of channels and actuators, a scenario's length against
 ``[limits] ticks``, every set-point a file can ask for against its channel's ``valid``
 range and ``high_limit`` (the scenario's and every program segment's; a program is read
-in full here, with ``chamber.runtime.program.from_spec``), and the calibration of every
-channel a driver reads as an analog input.
+in full here, with ``chamber.runtime.program.from_spec``), the calibration of every
+channel a driver reads as an analog input, that a state-space controller type
+(``fsa-dtc``, ``artstein``) has a one-input one-output state-space ``[model]``, and that a
+scenario's unmatched disturbance has the plant's ``bw`` to enter by.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from pydantic import Field, PrivateAttr, model_validator
 
 from chamber.common.units import SECONDS_PER_UNIT
 from chamber.config.base import Strict
-from chamber.config.controllers import ControllerSection
+from chamber.config.controllers import STATE_SPACE_TYPES, ControllerSection
 from chamber.config.drivers import (
     ActuatorSection,
     ChannelSection,
@@ -73,6 +75,42 @@ class LoopConfig(Strict):
                 raise ValueError(f"{kind}: names must be unique")
         self._check_counts()
         self._check_setpoints()
+        return self
+
+    @model_validator(mode="after")
+    def _state_space(self) -> LoopConfig:
+        sections = {"controller": self.controller}
+        sections.update({f"controllers.{n}": c for n, c in self.controllers.items()})
+        for key, section in sections.items():
+            if section.type not in STATE_SPACE_TYPES:
+                continue
+            if not self.model.is_state_space:
+                raise KeyedError(
+                    key,
+                    f"{section.type} needs a state-space [model] (a, b, c and delay, or "
+                    "domain = 'z' with delay_steps), not a transfer function",
+                )
+            p, m = self.model.shape()
+            if (p, m) != (1, 1):
+                raise KeyedError(
+                    key,
+                    f"{section.type} controls one input and one output; the model is {p} x {m}",
+                )
+        sc = self.scenario
+        if sc is None or not sc.unmatched_disturbance:
+            return self
+        if self.true_plant.bw is None:
+            where = "[plant]" if self.plant is not None else "[model] (there is no [plant])"
+            raise KeyedError(
+                "scenario.unmatched_disturbance",
+                f"needs bw = [[...]] in {where}: the n x 1 input by which w enters the state",
+            )
+        for k, (_, v) in enumerate(sc.unmatched_disturbance):
+            if isinstance(v, list) and len(v) != 1:
+                raise KeyedError(
+                    f"scenario.unmatched_disturbance[{k}]",
+                    f"needs one value (bw has one column), got {len(v)}",
+                )
         return self
 
     @model_validator(mode="after")

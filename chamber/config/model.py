@@ -1,5 +1,6 @@
 """[model] and [plant]: a continuous or discrete transfer function (SISO or matrix), or a
-continuous state space (docs/contract.md §2.3).
+continuous or discrete state space (docs/contract.md §2.3), with, for a state space, the
+input ``bw`` of an unmatched disturbance.
 
 Validated on the numbers alone: shapes, sizes (``MAX_ORDER``, ``MAX_CHANNELS``), finite
 coefficients, delays >= 0 (whole samples for ``domain = "z"``). Sampling, and the dead time
@@ -37,6 +38,8 @@ class ModelSection(Strict):
     a: list[list[Num]] | None = None
     b: list[list[Num]] | None = None
     c: list[list[Num]] | None = None
+    # A state space's unmatched disturbance input: x(k+1) = Ad x + Bd u(k-d) + Bw w(k).
+    bw: list[list[Num]] | None = None
     # Extension: the output at rest (operating point), e.g. the chamber's 20.7 °C.
     y0: Num | list[Num] | None = None
 
@@ -51,26 +54,10 @@ class ModelSection(Strict):
         if ss and tf:
             raise ValueError("give either num/den or a/b/c, not both")
         if ss:
-            if self.a is None or self.b is None or self.c is None:
-                raise ValueError("a state-space model needs a, b and c")
-            if self.domain != "s":
-                raise ValueError("state-space models are continuous: domain must be 's'")
-            n = len(self.a)
-            if n == 0 or any(len(r) != n for r in self.a):
-                raise KeyedError("a", "must be a square matrix")
-            if n > MAX_ORDER:
-                raise KeyedError("a", f"{n} states; at most {MAX_ORDER} are supported")
-            if len(self.b) != n or len({len(r) for r in self.b}) != 1 or not self.b[0]:
-                raise KeyedError("b", f"must have {n} rows of equal, non-zero length")
-            if not self.c or any(len(r) != n for r in self.c):
-                raise KeyedError("c", f"must have at least one row, each of {n} columns")
-            if len(self.b[0]) > MAX_CHANNELS or len(self.c) > MAX_CHANNELS:
-                raise KeyedError("b", f"at most {MAX_CHANNELS} inputs and outputs are supported")
-            if self.delay_steps is not None:
-                raise ValueError("delay_steps is for domain = 'z'; use delay")
-            if self.delay is not None and not isinstance(self.delay, int | float):
-                raise ValueError("a state-space model takes one input delay (a number)")
+            self._check_state_space()
             return self
+        if self.bw is not None:
+            raise KeyedError("bw", "needs a state-space model (a, b, c): bw enters its state")
         if not tf:
             raise ValueError("a model needs num and den (or a, b and c)")
         if self.num is None or self.den is None:
@@ -103,6 +90,38 @@ class ModelSection(Strict):
         if isinstance(y0, list) and len(y0) not in (1, len(num)):
             raise KeyedError("y0", per_output(len(num), len(y0)))
         return self
+
+    def _check_state_space(self) -> None:
+        if self.a is None or self.b is None or self.c is None:
+            raise ValueError("a state-space model needs a, b and c")
+        n = len(self.a)
+        if n == 0 or any(len(r) != n for r in self.a):
+            raise KeyedError("a", "must be a square matrix")
+        if n > MAX_ORDER:
+            raise KeyedError("a", f"{n} states; at most {MAX_ORDER} are supported")
+        if len(self.b) != n or len({len(r) for r in self.b}) != 1 or not self.b[0]:
+            raise KeyedError("b", f"must have {n} rows of equal, non-zero length")
+        if not self.c or any(len(r) != n for r in self.c):
+            raise KeyedError("c", f"must have at least one row, each of {n} columns")
+        if len(self.b[0]) > MAX_CHANNELS or len(self.c) > MAX_CHANNELS:
+            raise KeyedError("b", f"at most {MAX_CHANNELS} inputs and outputs are supported")
+        if self.bw is not None and (len(self.bw) != n or any(len(r) != 1 for r in self.bw)):
+            raise KeyedError("bw", f"must be {n} x 1: one row per state, one column")
+        if self.domain == "z":
+            if self.delay is not None:
+                raise ValueError("domain = 'z' takes delay_steps (whole samples), not delay")
+            steps = self.delay_steps
+            if steps is not None and not (
+                isinstance(steps, int | float) and steps >= 0 and steps == int(steps)
+            ):
+                raise KeyedError(
+                    "delay_steps", "must be one whole number of samples >= 0 (every input)"
+                )
+            return
+        if self.delay_steps is not None:
+            raise ValueError("delay_steps is for domain = 'z'; use delay")
+        if self.delay is not None and not isinstance(self.delay, int | float):
+            raise ValueError("a state-space model takes one input delay (a number)")
 
     def shape(self) -> tuple[int, int]:
         """(outputs, inputs), read off the validated section without sampling it."""

@@ -33,9 +33,11 @@ class ScenarioSection(Strict):
     duration: Num = Field(gt=0)
     setpoint: list[tuple[Num, Value]] = Field(default_factory=list)
     input_disturbance: list[tuple[Num, Value]] = Field(default_factory=list)
+    # w(k) of x(k+1) = Ad x + Bd u(k-d) + Bw w(k), Bw the plant's bw (one column).
+    unmatched_disturbance: list[tuple[Num, Value]] = Field(default_factory=list)
     noise: NoiseSection | None = None
 
-    @field_validator("setpoint", "input_disturbance")
+    @field_validator("setpoint", "input_disturbance", "unmatched_disturbance")
     @classmethod
     def _sorted(cls, v: list[tuple[float, Any]]) -> list[tuple[float, Any]]:
         times = [t for t, _ in v]

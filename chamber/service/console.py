@@ -155,8 +155,12 @@ def describe_model(section: ModelSection, time_unit: str) -> str:
     """One line: 'P(s)-like' text for a continuous SISO TF, a summary otherwise."""
     if section.is_state_space:
         assert section.a is not None
-        h = float(section.delay or 0.0)
-        return f"state space, {len(section.a)} state(s), input delay {h:g} {time_unit}"
+        text = f"state space, {len(section.a)} state(s), input delay "
+        if section.domain == "z":
+            text = "discrete " + text + f"{int(section.delay_steps or 0)} sample(s)"
+        else:
+            text += f"{float(section.delay or 0.0):g} {time_unit}"
+        return text + (", unmatched disturbance input bw" if section.bw is not None else "")
     num, den, delay = section.matrix()
     p, m = len(num), len(num[0])
     if p * m > 1:
@@ -205,6 +209,9 @@ def banner(
         if sc.input_disturbance:
             q = ", ".join(f"{v} at {t:g}" for t, v in sc.input_disturbance)
             lines.append(f"              input disturbance {q} {unit}")
+        if sc.unmatched_disturbance:
+            w = ", ".join(f"{v} at {t:g}" for t, v in sc.unmatched_disturbance)
+            lines.append(f"              unmatched disturbance {w} {unit}")
         if sc.noise is not None:
             lines.append(
                 f"              measurement noise variance {sc.noise.variance:g} "

@@ -39,7 +39,9 @@ be told its own request, every case here either stays at the limit for the whole
 1000-tick observation after L_LONG, against at most 5 ticks after L_REF, or (several
 predictive cases, whose model then sees inputs the plant never got and whose loop
 oscillates) leaves the limit already in phase A, which the criterion rejects as well.
-After the release the loop must also settle at r_B (within 2 % of dy).
+(A law without integral action, the Artstein predictor, has nothing to wind up: that
+self-test is skipped for it.) After the release the loop must also settle at r_B (within
+2 % of dy).
 """
 
 from __future__ import annotations
@@ -50,10 +52,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+from scipy.signal import ss2tf
 from support.designs import sdtc_design
 from support.examples import sampled_538
 
-from controllers import gpc, gpc_dtc, gpc_mr, sdtc
+from controllers import fsa_dtc, gpc, gpc_dtc, gpc_mr, sdtc
 from controllers.base import Controller, scalar_step
 from controllers.decentralized import Decentralized
 from controllers.pid import Pid
@@ -114,6 +117,20 @@ GPC_DTC_EX3 = gpc_dtc.design(
 )
 
 
+# Thesis (4.44), minutes: the NICU's sampled model as printed (Ts = 0.2 min, d = 31), with
+# K = [-2.87, 231.04] and V = V1 / (1 - 0.98 z^-1)^2 on the output (§4.7); the heater in %.
+NICU_AD = np.array([[0.97781, 0.19777], [-0.00023, 0.99997]])
+NICU_BD = np.array([[5.5e-6], [5.54e-5]])
+_NICU_NUM, _NICU_DEN = (np.ravel(x) for x in ss2tf(NICU_AD, NICU_BD, [[1.0, 0.0]], [[0.0]]))
+_NICU_NUM[0] = 0.0  # exactly: the hold delays by one sample
+NICU_444 = lti.DiscreteModel(((lti.DiscreteTF(_NICU_NUM, _NICU_DEN, 31),),), TS)
+FSA_NICU = fsa_dtc.design(
+    NICU_AD, NICU_BD, [[1.0, 0.0]], 31, TS, k=[-2.87, 231.04], filter_poles=[0.98, 0.98]
+)
+# Artstein's predictor feedback (§2.1.2) on the chamber's integrating model (3.43), its
+# one state the output, with the SDTC's set-point pole 0.9.
+ARTSTEIN_343 = fsa_dtc.design_artstein([[1.0]], [[0.12]], [[1.0]], 10, TS, closed_loop_poles=[0.9])
+
 SDTC_343 = sdtc_design(CHAMBER_343.element(), [0.9], [0.9, 0.95])  # (3.43)-(3.44)
 SDTC_EX3 = sdtc_design(EXAMPLE_3.element(), [0.9, 0.5, 0.3], [0.87, 0.965])  # SDTC_1, (3.37)
 SDTC_P11 = sdtc_design(_E538[0][0], [0.85, 0.5], [0.85, 0.9])
@@ -151,6 +168,9 @@ class Case:
     # a free input: the cost holds still only with them at it, so the bumpless check
     # starts them there.
     u_target: tuple[float | None, ...] = ()
+    # False for a law without integral action (the Artstein predictor): told its own
+    # request it has nothing to wind up, so the windup criterion's self-test does not apply.
+    integrates: bool = True
 
     @property
     def m(self) -> int:
@@ -295,6 +315,23 @@ CASES = [
         (1.0,),
         (0.0,),
         plans_within_limits=True,
+    ),
+    Case(
+        "fsa-dtc-nicu-4.44",
+        lambda: fsa_dtc.FsaDtc(FSA_NICU, 0.0, 100.0),
+        NICU_444,
+        (0.0,),
+        (100.0,),
+        (22.1,),
+    ),
+    Case(
+        "artstein-chamber-3.43",
+        lambda: fsa_dtc.FsaDtc(ARTSTEIN_343, 0.0, 1.0),
+        CHAMBER_343,
+        (0.0,),
+        (1.0,),
+        (20.7,),
+        integrates=False,
     ),
     Case(
         "gpc-dtc-example-3",
@@ -546,6 +583,8 @@ class ToldItsOwnRequest:
 def test_the_windup_criterion_rejects_a_windup_prone_wiring(case: Case, side: str) -> None:
     if case.plans_within_limits:
         pytest.skip("plans within its limits: told its own request, it is wired correctly")
+    if not case.integrates:
+        pytest.skip("no integral action: told its own request, it has nothing to wind up")
 
     def exit_ticks(hold: int) -> int | None:
         try:

@@ -21,6 +21,7 @@ from chamber.config import (
     CONTROLLER_TYPES,
     DRIVER_SECTIONS,
     DRIVER_TYPES,
+    STATE_SPACE_TYPES,
     ConfigError,
     parse,
 )
@@ -28,6 +29,9 @@ from chamber.config import (
 TOP = 'time_unit = "min"\nsample_time = 0.2\n'
 MODEL = "[model]\nnum = [0.6]\nden = [1.0, 0.0]\ndelay = 2.0\n"
 HEAD = TOP + MODEL
+# The state-space types are designed on a state-space [model] (LoopConfig refuses a
+# transfer function for them).
+SS_HEAD = TOP + "[model]\na = [[-1.0]]\nb = [[1.0]]\nc = [[1.0]]\ndelay = 2.0\n"
 
 #: A table each type accepts: its required keys only.
 CONTROLLERS: dict[str, dict[str, Any]] = {
@@ -37,6 +41,8 @@ CONTROLLERS: dict[str, dict[str, Any]] = {
     "gpc": {"horizon": 10},
     "gpc-dtc": {"horizon": [10], "beta": [0.9]},
     "gpc-mr": {"horizon": 10, "control_horizon": 2, "r2": 0.1},
+    "fsa-dtc": {"k": [1.0], "filter_poles": [0.9]},
+    "artstein": {"closed_loop_poles": [0.5]},
 }
 DRIVERS: dict[str, dict[str, Any]] = {
     "emulated": {},
@@ -68,7 +74,8 @@ def _file(
     [driver] of that type, which gets ``extra`` instead."""
     extra = extra or {}
     ctrl = dict(CONTROLLERS[controller], **({} if driver else extra))
-    text = HEAD + _table("controller", controller, ctrl)
+    head = SS_HEAD if controller in STATE_SPACE_TYPES else HEAD
+    text = head + _table("controller", controller, ctrl)
     if driver is not None:
         text += _table("driver", driver, dict(DRIVERS[driver], **extra))
     return text
@@ -147,7 +154,8 @@ def test_a_key_of_another_type_is_refused_before_the_types_own_checks() -> None:
     # A table switched from sdtc to gpc, its sdtc keys left and no horizon yet: the
     # leftover key is what the message names.
     text = HEAD + _table("controller", "gpc", CONTROLLERS["sdtc"])
-    assert "closed_loop_poles is a key of type 'sdtc', not of 'gpc'" in _refusal(text)
+    owners = "'sdtc' or 'fsa-dtc' or 'artstein'"
+    assert f"closed_loop_poles is a key of type {owners}, not of 'gpc'" in _refusal(text)
 
 
 MESSAGES = [
