@@ -159,3 +159,47 @@ def test_refused_when_designed(
         rc, out, err = run_main(capsys, command, str(cfg))
         assert rc == 2 and out == []
         assert one_error_line(err) == f"chamber: {cfg}: {message}"
+
+
+def test_nicu_reaches_28_degrees_without_overshoot(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # §4.7: the incubator is heated from ambient to 28 °C under its 0-100 % heater with
+    # no overshoot (the heater saturates at the start; nothing winds up).
+    _, rows = _simulate(NICU, tmp_path, capsys)
+    t = np.array([float(r["t"]) for r in rows])
+    y = np.array([float(r["y"]) for r in rows])
+    u = np.array([float(r["u"]) for r in rows])
+    assert u.max() == pytest.approx(100.0)  # the limit is reached
+    assert y[t < 85.0].max() <= 28.0 + 0.01
+
+
+def _noise_variance_of_u(tau: float, tmp: Path, capsys: pytest.CaptureFixture[str]) -> float:
+    pole = float(np.exp(-0.05 / tau))
+    text = CASE1.read_text(encoding="utf-8")
+    text = edit_once(
+        text,
+        "filter_poles = [0.9048374180359595, 0.9048374180359595]",
+        f"filter_poles = [{pole!r}, {pole!r}]",
+    )
+    text = edit_once(
+        text,
+        "unmatched_disturbance = [[14.0, 0.5]]",
+        "unmatched_disturbance = [[14.0, 0.5]]\n"
+        "noise = { start = 17.0, variance = 0.005, seed = 3 }",
+    )
+    path = write_config(tmp, text, f"tau-{tau}.toml")
+    assert cli.main(["simulate", str(path), "--json"]) == 0
+    return float(json.loads(capsys.readouterr().out)["u_var_noise"])
+
+
+def test_slower_filter_poles_amplify_less_noise_into_the_control(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # §4.6, case 1 with white noise of variance 0.005 in the last three seconds: the
+    # filter with tau = 0.5 amplifies the noise least into u (the thesis: variance 13.1),
+    # tau = 0.1 most (79.2). The thesis filters the state error; this is the output form
+    # on the discrete design, so only the order is checked, not the printed variances.
+    slow = _noise_variance_of_u(0.5, tmp_path, capsys)
+    fast = _noise_variance_of_u(0.1, tmp_path, capsys)
+    assert 0.0 < slow < fast
