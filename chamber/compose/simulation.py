@@ -61,6 +61,7 @@ class SimResult:
     u: Array  # (K+1, m) applied (saturated) input
     q: Array  # (K+1, m) input disturbance
     noise_start: float | None
+    w: Array | None = None  # (K+1, 1) unmatched disturbance, when [plant] has bw
 
     def metrics(self) -> dict[str, Any]:
         return metrics(self)
@@ -77,6 +78,7 @@ class Chunk:
     ym: Array
     u: Array
     q: Array
+    w: Array | None = None  # the unmatched disturbance, when [plant] has bw
 
 
 def ticks(duration: float, ts: float) -> int:
@@ -220,7 +222,7 @@ def chunks(built: Built, scenario: Scenario, size: int = CHUNK) -> Iterator[Chun
                 plant.advance(uk + q[k], None if w is None else w[k])
                 y[k], u[k] = yk, uk
                 u_prev = uk
-        yield Chunk(start, t, r, y, y + nz, u, q)
+        yield Chunk(start, t, r, y, y + nz, u, q, w)
 
 
 def run(built: Built, scenario: Scenario, *, chunk: int = CHUNK) -> SimResult:
@@ -231,11 +233,14 @@ def run(built: Built, scenario: Scenario, *, chunk: int = CHUNK) -> SimResult:
     t = np.empty(n)
     r, y, ym = np.empty((n, p)), np.empty((n, p)), np.empty((n, p))
     u, q = np.empty((n, m)), np.empty((n, m))
+    w = None if scenario.unmatched is None else np.empty((n, 1))
     for c in chunks(built, scenario, chunk):
         rows = slice(c.start, c.start + c.t.size)
         t[rows], r[rows], y[rows], ym[rows], u[rows], q[rows] = c.t, c.r, c.y, c.ym, c.u, c.q
+        if w is not None and c.w is not None:
+            w[rows] = c.w
     spec = scenario.noise_spec
-    return SimResult(ts, t, r, y, ym, u, q, None if spec is None else float(spec.start))
+    return SimResult(ts, t, r, y, ym, u, q, None if spec is None else float(spec.start), w)
 
 
 def stream(
@@ -249,7 +254,7 @@ def stream(
     if csv is not None:
         csv.write(",".join(header(p, m)) + "\n")
     for c in chunks(built, scenario, chunk):
-        acc.add(c.t, c.r, c.y, c.u, c.q)
+        acc.add(c.t, c.r, c.y, c.u, c.q, c.w)
         if csv is not None:
             write_rows(csv, c.t, c.r, c.y, c.ym, c.u)
     return acc.result()
@@ -337,8 +342,9 @@ class Metrics:
         self._m2: Array | None = None
         self._var: Array | None = None
 
-    def add(self, t: Array, r: Array, y: Array, u: Array, q: Array) -> None:
-        """The next rows of the run, in order."""
+    def add(self, t: Array, r: Array, y: Array, u: Array, q: Array, w: Array | None = None) -> None:
+        """The next rows of the run, in order (``w``: the unmatched disturbance, which
+        counts in the stability bound like the input disturbance)."""
         with np.errstate(all="ignore"):
             e = r - y
             sq = np.sum(e * e, axis=0)
@@ -358,6 +364,8 @@ class Metrics:
             self._r_max = r_max if self._r_max is None else np.maximum(self._r_max, r_max)
             self._y_max = y_max if self._y_max is None else np.maximum(self._y_max, y_max)
             self._q_max = max(self._q_max, float(np.max(np.abs(q), initial=0.0)))
+            if w is not None:
+                self._q_max = max(self._q_max, float(np.max(np.abs(w), initial=0.0)))
             if self.noise_start is not None:
                 s = self.noise_start
                 x = u[t >= s - 1e-9 * max(1.0, abs(s))]
@@ -417,7 +425,7 @@ class Metrics:
 def metrics(res: SimResult) -> dict[str, Any]:
     """The metrics of a whole run (one chunk of ``Metrics``)."""
     acc = Metrics(res.ts, res.noise_start)
-    acc.add(res.t, res.r, res.y, res.u, res.q)
+    acc.add(res.t, res.r, res.y, res.u, res.q, res.w)
     return acc.result()
 
 

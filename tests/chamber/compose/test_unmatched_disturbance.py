@@ -121,3 +121,17 @@ unmatched_disturbance = [[0.5, 1.0], [1.5, 0.0]]
 """
     res = api.simulate(api.loads(text))
     np.testing.assert_allclose(res.y[:, 0], [0.0, 0.0, 1.0, 2.0, 2.0], rtol=0, atol=1e-12)
+
+
+def test_the_stability_bound_counts_the_unmatched_disturbance() -> None:
+    # docs/contract.md §4.2: stable needs max |r - y| <= 10 (1 + max |r| + max |q|), and w
+    # counts with q. An error of 50 after w = 10 is a disturbance answered, not divergence.
+    t = np.arange(3.0)
+    r, y = np.zeros((3, 1)), np.array([[0.0], [50.0], [0.0]])
+    u, q = np.zeros((3, 1)), np.zeros((3, 1))
+    without = simulation.Metrics(1.0, None)
+    without.add(t, r, y, u, q)
+    assert without.result()["stable"] is False
+    with_w = simulation.Metrics(1.0, None)
+    with_w.add(t, r, y, u, q, np.array([[0.0], [10.0], [10.0]]))
+    assert with_w.result()["stable"] is True
